@@ -48,6 +48,12 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--preset", default="paper", help="paper (default), cpu or debug")
     run.add_argument("--frames", type=int, help="training budget in environment frames")
     run.add_argument(
+        "--extend",
+        action="store_true",
+        help="continue stored runs whose only difference is a smaller --frames budget to the "
+        "new one, from their last checkpoint (recorded in config.json under 'extensions')",
+    )
+    run.add_argument(
         "--out", type=Path, default=Path("results"), help="results folder (default results)"
     )
     run.add_argument(
@@ -137,6 +143,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     from harness.runner import (
         describe,
         expand,
+        extend_budgets,
         parse_sweeps,
         run_inline,
         summary_line,
@@ -173,11 +180,15 @@ def cmd_run(args: argparse.Namespace) -> int:
         parse_overrides(args.overrides),
         sweep=parse_sweeps(args.sweep),
         study=args.study,
+        extend=args.extend,
     )
     if args.executor != "slurm":  # a Slurm job checks the device of the node it runs on
         from harness.loop import resolve_device
 
         resolve_device(args.device)
+    if args.extend:
+        extended = extend_budgets(runs)
+        print(f"--extend: {len(extended)} runs continue to a larger budget", flush=True)
     print(describe(runs), flush=True)
     update_manifest(args.out, runs)
     train_kwargs = {"device": args.device, "tensorboard": args.tensorboard}

@@ -10,6 +10,7 @@ The parallel executors are in harness/executors.py (local) and harness/slurm.py.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import fcntl
 import itertools
@@ -159,11 +160,13 @@ def expand(
     *,
     sweep: dict[str, list[str]] | None = None,
     study: str | None = None,
+    extend: bool = False,
 ) -> list[Run]:
     """Every (algorithm, task, point, seed) run, resolved and checked before any of them starts.
 
     With `study`, its grid, restricted to `algos` and `tasks`/`suites` where those are given;
-    `seeds` (when given) replaces the study's seed count."""
+    `seeds` (when given) replaces the study's seed count. With `extend`, a stored run whose
+    config differs only by a smaller `train.frames` passes the check (see `extend_budgets`)."""
     overrides = dict(overrides or {})
     sweep = dict(sweep or {})
     if study:
@@ -215,9 +218,33 @@ def expand(
                     path = store.run_dir(out, algo, task, seed, variant)
                     if path in runs:
                         continue
-                    store.check_compatible(path, cfg.to_dict())
+                    store.check_compatible(path, cfg.to_dict(), extend)
                     runs[path] = Run(cfg, path)
     return list(runs.values())
+
+
+def extend_budgets(runs: list[Run]) -> list[Run]:
+    """Raises each stored run's budget to its resolved one (`expand(..., extend=True)` has
+    checked that the budget is all that differs); returns the runs it extended. Every run to
+    extend is locked first, so a run being trained elsewhere stops the command before any
+    config.json is touched."""
+    todo = []
+    for run in runs:
+        saved = store.read_json(run.path / "config.json")
+        if saved and saved.get("train", {}).get("frames", 0) < run.config.train.frames:
+            todo.append(run)
+    with contextlib.ExitStack() as held:
+        for run in todo:
+            try:
+                held.enter_context(store.RunLock(run.path))
+            except store.RunBusy:
+                raise UserError(
+                    f"--extend: {run.path} is being trained by another process; "
+                    "extend it once that process has stopped"
+                ) from None
+        for run in todo:
+            store.extend_budget(run.path, run.config.to_dict())
+    return todo
 
 
 # -- run states and the sweep manifest

@@ -122,17 +122,80 @@ def config_differences(saved: dict, new: dict) -> list[str]:
     return diffs
 
 
-def check_compatible(path: Path, config: dict) -> None:
-    """Raises UserError if `path` holds a run whose config differs from `config`."""
+def _budgets(saved: dict, new: dict) -> tuple[int, int] | None:
+    """(stored, new) frame budgets when two configs differ in `train.frames` alone."""
+    diffs = config_differences(saved, new)
+    if len(diffs) == 1 and diffs[0].startswith("train.frames:"):
+        return saved["train"]["frames"], new["train"]["frames"]
+    return None
+
+
+def check_compatible(path: Path, config: dict, extend: bool = False) -> None:
+    """Raises UserError if `path` holds a run whose config differs from `config`.
+
+    With `extend`, a stored run whose only difference is a smaller `train.frames` is
+    compatible: `extend_budget` raises its budget before it resumes."""
     saved = read_json(Path(path) / "config.json")
     if saved is None:
         return
     diffs = config_differences(saved, config)
-    if diffs:
+    if not diffs:
+        return
+    budgets = _budgets(saved, config)
+    if budgets and budgets[0] < budgets[1]:
+        every = saved["train"]["eval_every_frames"]
+        if extend and budgets[0] % every:
+            # Its last evaluation was off schedule, and an evaluation draws from the RNGs:
+            # continuing it would not give the run a larger budget would have given.
+            raise UserError(
+                f"--extend: {path} holds a run with a budget of {budgets[0]} frames, not a "
+                f"multiple of eval_every_frames={every}; only a run that ended on its "
+                "evaluation schedule can be extended"
+            )
+        if extend:
+            return
         raise UserError(
-            f"{path} holds a run with a different config ({'; '.join(diffs[:3])}); "
-            "use another --out or the same settings"
+            f"{path} holds a run with a budget of {budgets[0]} frames, not {budgets[1]}; "
+            f"add --extend to continue it to {budgets[1]} frames, or use another --out"
         )
+    if budgets and extend:
+        raise UserError(
+            f"--extend: {path} holds a run with a budget of {budgets[0]} frames; "
+            f"{budgets[1]} frames would shorten it (a budget can only grow)"
+        )
+    raise UserError(
+        f"{path} holds a run with a different config ({'; '.join(diffs[:3])}); "
+        "use another --out or the same settings"
+    )
+
+
+def extend_budget(path: Path, config: dict) -> int | None:
+    """Raises the stored run's `train.frames` to `config`'s; returns the old budget, or None
+    when there was nothing to extend. The caller holds the run's lock.
+
+    Nothing else depends on the budget (no schedule, the replay's capacity is its own key), so
+    the extended run continues from its last checkpoint exactly as a run started with the
+    larger budget would: its evaluation rows up to the old budget are kept as they are. Each
+    extension is recorded in config.json under `extensions`, with the code that made it."""
+    path = Path(path)
+    saved = read_json(path / "config.json")
+    budgets = _budgets(saved, config) if saved else None
+    if budgets is None or budgets[0] >= budgets[1]:
+        return None
+    old, new = budgets
+    made = provenance(saved.get("device", ""))
+    record = {"from_frames": old, "to_frames": new, "extended": made["created"]}
+    record |= {key: made[key] for key in ("git_commit", "versions", "host")}
+    saved["train"]["frames"] = new
+    saved.setdefault("extensions", []).append(record)
+    write_json(path / "config.json", saved)
+    status = read_json(path / "status.json")
+    if status is not None:
+        if status.get("state") == "done":
+            status["state"] = "running"  # resumable: `harness status` shows it as stopped
+        status["frames_total"] = new
+        write_json(path / "status.json", status)
+    return old
 
 
 class RunBusy(UserError):

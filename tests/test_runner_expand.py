@@ -197,3 +197,23 @@ def test_study_and_sweep_errors_through_the_cli(cli, tmp_path):
         lines = proc.stderr.strip().splitlines()
         assert len(lines) == 1 and needle in lines[0], proc.stderr
     assert not Path(out).exists()
+
+
+def test_extend_refuses_a_run_another_process_trains_and_touches_nothing(tmp_path):
+    from harness import store
+    from harness.runner import extend_budgets
+
+    [old] = expand(["drq"], [TASK], None, 1, "debug", tmp_path, frames=1000)
+    old.path.mkdir(parents=True)
+    store.write_json(old.path / "config.json", old.config.to_dict())
+    before = (old.path / "config.json").read_bytes()
+    with pytest.raises(UserError, match="add --extend"):
+        expand(["drq"], [TASK], None, 1, "debug", tmp_path, frames=3000)
+    runs = expand(["drq"], [TASK], None, 1, "debug", tmp_path, frames=3000, extend=True)
+    with store.RunLock(old.path), pytest.raises(UserError, match="being trained by another"):
+        extend_budgets(runs)
+    assert (old.path / "config.json").read_bytes() == before
+    assert extend_budgets(runs) == runs
+    saved = store.read_json(old.path / "config.json")
+    assert saved["train"]["frames"] == 3000 and saved["extensions"][0]["from_frames"] == 1000
+    assert extend_budgets(runs) == []  # already at its budget: nothing more to do

@@ -185,3 +185,53 @@ def test_kill_9_then_resume_loses_and_repeats_no_evaluation(reference, tmp_path)
     assert proc.wait(timeout=300) == 0
     assert eval_rows(run) == eval_rows(out / "drq" / "dmc" / "cartpole-swingup" / "seed_0")
     assert json.loads((run / "status.json").read_text())["state"] == "done"
+
+
+def _debug(out: Path, *extra: str) -> list[str]:
+    return ["run", "--algo", "rad", "--task", TASK, "--preset", "debug", "--out", str(out),
+            "--threads", "1", *extra]  # fmt: skip
+
+
+def test_extend_continues_a_finished_run_as_if_started_with_the_larger_budget(
+    reference, cli, tmp_path
+):
+    out, _ = reference
+    run = tmp_path / "rad" / "dmc" / "cartpole-swingup" / "seed_0"
+    cli(*_debug(tmp_path, "--frames", "1000"), check=True)
+    assert [f for f, *_ in eval_rows(run)] == [0, 1000]
+    before = files(run)
+    # A larger budget alone is refused, and the error says how to extend.
+    proc = cli(*_debug(tmp_path, "--frames", "2000"))
+    assert proc.returncode == 2 and len(proc.stderr.strip().splitlines()) == 1
+    assert "budget of 1000 frames, not 2000" in proc.stderr and "--extend" in proc.stderr
+    assert files(run) == before
+    # --extend resumes from the 1000-frame checkpoint: the rows equal the 2000-frame run's.
+    proc = cli(*_debug(tmp_path, "--frames", "2000", "--extend"), check=True)
+    assert "1 runs continue to a larger budget" in proc.stdout
+    assert eval_rows(run) == eval_rows(out / "rad" / "dmc" / "cartpole-swingup" / "seed_0")
+    config = json.loads((run / "config.json").read_text())
+    assert config["train"]["frames"] == 2000
+    [record] = config["extensions"]
+    assert (record["from_frames"], record["to_frames"]) == (1000, 2000)
+    assert record["versions"]["torch"] and "git_commit" in record
+    status = json.loads((run / "status.json").read_text())
+    assert (status["state"], status["frames_done"], status["frames_total"]) == ("done", 2000, 2000)
+    # A budget only grows; the same budget again is a plain skip.
+    before = files(run)
+    proc = cli(*_debug(tmp_path, "--frames", "1000", "--extend"))
+    assert proc.returncode == 2 and "would shorten it" in proc.stderr
+    cli(*_debug(tmp_path, "--frames", "2000", "--extend"), check=True)
+    assert files(run) == before
+
+
+def test_extend_refuses_other_differences_and_off_schedule_budgets(cli, tmp_path):
+    every = ["--set", "eval_every_frames=2000"]
+    cli(*_debug(tmp_path, "--frames", "1000", *every), check=True)
+    run = tmp_path / "rad" / "dmc" / "cartpole-swingup" / "seed_0"
+    before = files(run)
+    proc = cli(*_debug(tmp_path, "--frames", "2000", "--extend", *every))
+    assert proc.returncode == 2 and len(proc.stderr.strip().splitlines()) == 1
+    assert "not a multiple of eval_every_frames=2000" in proc.stderr
+    proc = cli(*_debug(tmp_path, "--frames", "2000", "--extend", *every, "--set", "batch_size=4"))
+    assert proc.returncode == 2 and "different config" in proc.stderr
+    assert files(run) == before
