@@ -122,9 +122,8 @@ def config_differences(saved: dict, new: dict) -> list[str]:
     return diffs
 
 
-def _budgets(saved: dict, new: dict) -> tuple[int, int] | None:
-    """(stored, new) frame budgets when two configs differ in `train.frames` alone."""
-    diffs = config_differences(saved, new)
+def _budgets(saved: dict, new: dict, diffs: list[str]) -> tuple[int, int] | None:
+    """(stored, new) frame budgets when `diffs` (config_differences) is `train.frames` alone."""
     if len(diffs) == 1 and diffs[0].startswith("train.frames:"):
         return saved["train"]["frames"], new["train"]["frames"]
     return None
@@ -141,32 +140,32 @@ def check_compatible(path: Path, config: dict, extend: bool = False) -> None:
     diffs = config_differences(saved, config)
     if not diffs:
         return
-    budgets = _budgets(saved, config)
-    if budgets and budgets[0] < budgets[1]:
-        every = saved["train"]["eval_every_frames"]
-        if extend and budgets[0] % every:
-            # Its last evaluation was off schedule, and an evaluation draws from the RNGs:
-            # continuing it would not give the run a larger budget would have given.
-            raise UserError(
-                f"--extend: {path} holds a run with a budget of {budgets[0]} frames, not a "
-                f"multiple of eval_every_frames={every}; only a run that ended on its "
-                "evaluation schedule can be extended"
-            )
-        if extend:
-            return
+    budgets = _budgets(saved, config, diffs)
+    if budgets is None or (not extend and budgets[0] > budgets[1]):
         raise UserError(
-            f"{path} holds a run with a budget of {budgets[0]} frames, not {budgets[1]}; "
-            f"add --extend to continue it to {budgets[1]} frames, or use another --out"
+            f"{path} holds a run with a different config ({'; '.join(diffs[:3])}); "
+            "use another --out or the same settings"
         )
-    if budgets and extend:
+    old, new = budgets
+    if not extend:
         raise UserError(
-            f"--extend: {path} holds a run with a budget of {budgets[0]} frames; "
-            f"{budgets[1]} frames would shorten it (a budget can only grow)"
+            f"{path} holds a run with a budget of {old} frames, not {new}; "
+            f"add --extend to continue it to {new} frames, or use another --out"
         )
-    raise UserError(
-        f"{path} holds a run with a different config ({'; '.join(diffs[:3])}); "
-        "use another --out or the same settings"
-    )
+    if new < old:
+        raise UserError(
+            f"--extend: {path} holds a run with a budget of {old} frames; "
+            f"{new} frames would shorten it (a budget can only grow)"
+        )
+    every = saved["train"]["eval_every_frames"]
+    if old % every:
+        # Its last evaluation was off schedule, and an evaluation draws from the RNGs:
+        # continuing it would not give the run a larger budget would have given.
+        raise UserError(
+            f"--extend: {path} holds a run with a budget of {old} frames, not a multiple of "
+            f"eval_every_frames={every}; only a run that ended on its evaluation schedule "
+            "can be extended"
+        )
 
 
 def extend_budget(path: Path, config: dict) -> int | None:
@@ -179,7 +178,7 @@ def extend_budget(path: Path, config: dict) -> int | None:
     extension is recorded in config.json under `extensions`, with the code that made it."""
     path = Path(path)
     saved = read_json(path / "config.json")
-    budgets = _budgets(saved, config) if saved else None
+    budgets = _budgets(saved, config, config_differences(saved, config)) if saved else None
     if budgets is None or budgets[0] >= budgets[1]:
         return None
     old, new = budgets
