@@ -1,0 +1,191 @@
+"""What a trained agent's representation says about cartpole's state: read-out probes.
+
+For each run folder given, the agent is rebuilt from its `config.json` and the weights of
+its last checkpoint. One behaviour policy (the stochastic policy of `--behaviour`, by
+default the first run) plays cartpole-swingup episodes, and every observation is rendered
+at each probed agent's render size, so all agents are probed on the same states. The
+representation each agent's critic reads is recorded at every step: the critic head's 50-d
+features for RAD and DrQ (RAD on the centre crop it acts on), the joint posterior's mean for
+SMuCo (on the views it acts with). A ridge read-out predicts the physical state (cart
+position, cosine and sine of the pole angle, cart velocity, pole angular velocity), and so
+does a small MLP read-out (the critic reads the features nonlinearly); each is scored by
+R^2 on held-out episodes, averaged over folds of whole episodes, and says how much of each
+quantity the representation carries. The same agent at its initial weights is the floor:
+what random features of these frames already carry.
+
+python benchmarks/agent_probe.py RUN_DIR [RUN_DIR ...] [--behaviour RUN_DIR] [--episodes 20]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+from collections import deque
+from pathlib import Path
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
+
+from algorithms import ALGORITHMS  # noqa: E402
+from algorithms.common.augment import center_crop  # noqa: E402
+from tasks import make_env  # noqa: E402
+
+QUANTITIES = ("cart x", "cos angle", "sin angle", "cart vel", "angular vel")
+
+
+@torch.no_grad()
+def features(agent, algo: str, obs: np.ndarray, chunk: int = 250) -> torch.Tensor:
+    """The representation the critic reads for observations (n, views, 3S, H, W)."""
+    out = []
+    for start in range(0, len(obs), chunk):
+        x = torch.as_tensor(obs[start : start + chunk], device=agent.device)
+        if algo == "smuco":
+            out.append(agent.model.posterior(agent.acting_views(x)).mean)
+            continue
+        x = agent._obs(x)
+        if algo == "rad":
+            x = center_crop(x, agent.cfg.image_size)
+        out.append(agent.nets.critic_features(x))
+    return torch.cat(out).double()
+
+
+def load_agent(run: Path, shape: tuple[int, ...], action_dim: int, trained: bool):
+    """The run's agent at its last checkpoint's weights, or at its initial weights."""
+    cfg = json.loads((run / "config.json").read_text())
+    entry = ALGORITHMS[cfg["algo"]]
+    torch.manual_seed(cfg["seed"])
+    agent = entry.agent(entry.config(**cfg["agent"]), shape, action_dim, torch.device("cpu"))
+    frames = 0
+    if trained:
+        ckpt = torch.load(run / "checkpoint.pt", map_location="cpu", weights_only=False)
+        agent.load_state_dict(ckpt["agent"])
+        frames = ckpt["counters"]["frame"]
+    return cfg, agent, frames
+
+
+def play(behaviour: Path, sizes: set[int], episodes: int, seed: int):
+    """Episodes of cartpole-swingup under the behaviour run's stochastic policy, each
+    observation also rendered at every size in `sizes`: (observations per size, states,
+    episode index per row, mean return, action dimension)."""
+    cfg = json.loads((behaviour / "config.json").read_text())
+    agent_cfg = cfg["agent"]
+    stack = agent_cfg["frame_stack"]
+    env = make_env(
+        cfg["task"],
+        seed=seed,
+        render_size=agent_cfg["render_size"],
+        frame_stack=stack,
+        action_repeat=cfg["train"]["action_repeat"] or None,
+    )
+    shape, action_dim = env.observation_space.shape, env.action_space.shape[0]
+    _, actor, _ = load_agent(behaviour, shape, action_dim, trained=True)
+    physics = env._env.physics
+
+    def render(size: int) -> np.ndarray:
+        return physics.render(size, size, camera_id=0).transpose(2, 0, 1)[None]
+
+    obs_by_size: dict[int, list[np.ndarray]] = {s: [] for s in sizes}
+    states, episode, returns = [], [], []
+    for k in range(episodes):
+        obs, _ = env.reset()
+        recent = {s: deque([render(s)] * stack, maxlen=stack) for s in sizes}
+        done, total = False, 0.0
+        while not done:
+            for s in sizes:
+                obs_by_size[s].append(np.concatenate(list(recent[s]), axis=1))
+            qpos, qvel = physics.data.qpos, physics.data.qvel
+            states.append([qpos[0], np.cos(qpos[1]), np.sin(qpos[1]), qvel[0], qvel[1]])
+            episode.append(k)
+            obs, reward, terminated, truncated, _ = env.step(actor.act(obs, sample=True))
+            for s in sizes:
+                recent[s].append(render(s))
+            total += reward
+            done = terminated or truncated
+        returns.append(total)
+    states_t = torch.tensor(states, dtype=torch.float64)
+    return obs_by_size, states_t, np.array(episode), float(np.mean(returns)), action_dim
+
+
+def r2(pred: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+    return 1.0 - (pred - y).pow(2).mean(0) / y.var(0)
+
+
+def readouts(x: torch.Tensor, y: torch.Tensor, train: np.ndarray, ridge: float, seed: int):
+    """Held-out R^2 per column of y for two read-outs of y from x, both fitted on the rows
+    `train`: ridge regression (with a bias) and an MLP (two hidden layers of 64, Adam at
+    1e-3, 1,000 full-batch steps)."""
+    test = ~train
+    mu, sd = x[train].mean(0), x[train].std(0).clamp_min(1e-8)
+    x = (x - mu) / sd
+    y = (y - y[train].mean(0)) / y[train].std(0).clamp_min(1e-8)
+    xb = torch.cat([x, torch.ones(len(x), 1, dtype=x.dtype)], dim=1)
+    gram = xb[train].T @ xb[train] + ridge * torch.eye(xb.shape[1], dtype=x.dtype)
+    w = torch.linalg.solve(gram, xb[train].T @ y[train])
+    linear = r2(xb[test] @ w, y[test])
+    torch.manual_seed(seed)
+    net = torch.nn.Sequential(
+        torch.nn.Linear(x.shape[1], 64),
+        torch.nn.ReLU(),
+        torch.nn.Linear(64, 64),
+        torch.nn.ReLU(),
+        torch.nn.Linear(64, y.shape[1]),
+    ).double()
+    opt = torch.optim.Adam(net.parameters(), lr=1e-3)
+    for _ in range(1000):
+        loss = (net(x[train]) - y[train]).pow(2).mean()
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+    with torch.no_grad():
+        mlp = r2(net(x[test]), y[test])
+    return linear, mlp
+
+
+def cross_validated(x, y, episode, folds: int, ridge: float, seed: int):
+    """Mean held-out R^2 of each read-out over `folds` folds of whole episodes."""
+    scores = [readouts(x, y, episode % folds != f, ridge, seed) for f in range(folds)]
+    return tuple(torch.stack(s).mean(0) for s in zip(*scores))
+
+
+def main() -> None:
+    p = argparse.ArgumentParser()
+    p.add_argument("runs", nargs="+", type=Path, help="run folders with a checkpoint.pt")
+    p.add_argument(
+        "--behaviour", type=Path, help="the run whose policy plays (default: the first run)"
+    )
+    p.add_argument("--episodes", type=int, default=20, help="episodes played")
+    p.add_argument("--folds", type=int, default=5, help="cross-validation folds of episodes")
+    p.add_argument("--ridge", type=float, default=1.0)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--threads", type=int, default=1)
+    args = p.parse_args()
+    torch.set_num_threads(args.threads)
+    behaviour = args.behaviour or args.runs[0]
+    configs = {run: json.loads((run / "config.json").read_text()) for run in args.runs}
+    sizes = {c["agent"]["render_size"] for c in configs.values()}
+    obs_by_size, states, episode, ret, action_dim = play(behaviour, sizes, args.episodes, args.seed)
+    print(
+        f"{len(episode)} steps of {args.episodes} episodes under {behaviour}'s policy "
+        f"(return {ret:.0f}); held-out R^2 per quantity, mean over {args.folds} folds of episodes"
+    )
+    print("| run | frames | weights | read-out | " + " | ".join(QUANTITIES) + " |")
+    print("|---|---:|---|---|" + "---:|" * len(QUANTITIES))
+    for run, cfg in configs.items():
+        obs = np.stack(obs_by_size[cfg["agent"]["render_size"]])
+        for trained in (True, False):
+            _, agent, frames = load_agent(run, obs.shape[1:], action_dim, trained)
+            x = features(agent, cfg["algo"], obs)
+            weights = "trained" if trained else "initial"
+            for name, score in zip(
+                ("linear", "mlp"),
+                cross_validated(x, states, episode, args.folds, args.ridge, args.seed),
+            ):
+                cells = " | ".join(f"{v:.2f}" for v in score.tolist())
+                print(f"| {run} | {frames} | {weights} | {name} | {cells} |", flush=True)
+
+
+if __name__ == "__main__":
+    main()
