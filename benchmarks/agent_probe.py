@@ -31,8 +31,10 @@ import torch  # noqa: E402
 
 from algorithms import ALGORITHMS  # noqa: E402
 from algorithms.common.augment import center_crop  # noqa: E402
+from algorithms.protocol import view_batch  # noqa: E402
 from tasks import make_env  # noqa: E402
 
+TASK = "dmc/cartpole-swingup"
 QUANTITIES = ("cart x", "cos angle", "sin angle", "cart vel", "angular vel")
 
 
@@ -45,7 +47,7 @@ def features(agent, algo: str, obs: np.ndarray, chunk: int = 250) -> torch.Tenso
         if algo == "smuco":
             out.append(agent.model.posterior(agent.acting_views(x)).mean)
             continue
-        x = agent._obs(x)
+        x = view_batch(x, agent.cfg.views)
         if algo == "rad":
             x = center_crop(x, agent.cfg.image_size)
         out.append(agent.nets.critic_features(x))
@@ -53,7 +55,8 @@ def features(agent, algo: str, obs: np.ndarray, chunk: int = 250) -> torch.Tenso
 
 
 def load_agent(run: Path, shape: tuple[int, ...], action_dim: int, trained: bool):
-    """The run's agent at its last checkpoint's weights, or at its initial weights."""
+    """The run's agent at its last checkpoint's weights, or at its initial weights, and the
+    frames it had trained for."""
     cfg = json.loads((run / "config.json").read_text())
     entry = ALGORITHMS[cfg["algo"]]
     torch.manual_seed(cfg["seed"])
@@ -63,7 +66,7 @@ def load_agent(run: Path, shape: tuple[int, ...], action_dim: int, trained: bool
         ckpt = torch.load(run / "checkpoint.pt", map_location="cpu", weights_only=False)
         agent.load_state_dict(ckpt["agent"])
         frames = ckpt["counters"]["frame"]
-    return cfg, agent, frames
+    return agent, frames
 
 
 def play(behaviour: Path, sizes: set[int], episodes: int, seed: int):
@@ -81,7 +84,7 @@ def play(behaviour: Path, sizes: set[int], episodes: int, seed: int):
         action_repeat=cfg["train"]["action_repeat"] or None,
     )
     shape, action_dim = env.observation_space.shape, env.action_space.shape[0]
-    _, actor, _ = load_agent(behaviour, shape, action_dim, trained=True)
+    actor, _ = load_agent(behaviour, shape, action_dim, trained=True)
     physics = env._env.physics
 
     def render(size: int) -> np.ndarray:
@@ -162,9 +165,15 @@ def main() -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=1)
     args = p.parse_args()
+    if not 2 <= args.folds <= args.episodes:
+        p.error(f"--folds {args.folds}: needs 2 <= folds <= --episodes ({args.episodes})")
     torch.set_num_threads(args.threads)
     behaviour = args.behaviour or args.runs[0]
     configs = {run: json.loads((run / "config.json").read_text()) for run in args.runs}
+    tasks = {json.loads((behaviour / "config.json").read_text())["task"]}
+    tasks |= {c["task"] for c in configs.values()}
+    if tasks != {TASK}:
+        p.error(f"runs of {', '.join(sorted(tasks))}: this probe reads the state of {TASK} only")
     sizes = {c["agent"]["render_size"] for c in configs.values()}
     obs_by_size, states, episode, ret, action_dim = play(behaviour, sizes, args.episodes, args.seed)
     print(
@@ -176,7 +185,7 @@ def main() -> None:
     for run, cfg in configs.items():
         obs = np.stack(obs_by_size[cfg["agent"]["render_size"]])
         for trained in (True, False):
-            _, agent, frames = load_agent(run, obs.shape[1:], action_dim, trained)
+            agent, frames = load_agent(run, obs.shape[1:], action_dim, trained)
             x = features(agent, cfg["algo"], obs)
             weights = "trained" if trained else "initial"
             for name, score in zip(
