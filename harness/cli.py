@@ -9,7 +9,7 @@ import sys
 from pathlib import Path
 
 from harness.aggregate.cli import register as register_aggregate
-from harness.errors import UserError
+from harness.errors import UserError, check_folder
 
 
 def _csv(text: str) -> list[str]:
@@ -169,6 +169,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         raise UserError(f"--workers {args.workers}: need at least 1")
     if args.threads < 0:
         raise UserError(f"--threads {args.threads}: need 0 (torch's default) or more")
+    check_folder("--out", args.out)
     runs = expand(
         args.algo,
         args.task,

@@ -82,3 +82,17 @@ def test_outputs_replace_earlier_ones_without_temporary_files(tmp_path):
     assert [p.name for p in out.iterdir()] == ["table2_ours.md"]
     assert "| dmc/cheetah-run | **2** |" in (out / "table2_ours.md").read_text()
     assert (out / "table2_ours.md").stat().st_mode & 0o044
+
+
+@pytest.mark.parametrize("command", ["table", "compare", "plot", "stats", "report"])
+def test_an_out_that_names_a_file_is_refused_before_anything_is_written(tmp_path, capsys, command):
+    store = tmp_path / "results"
+    write_run(store, "drq", "dmc/cheetah-run", 0, {0: [1.0], 10: [2.0]})
+    existing = tmp_path / "notes.txt"
+    existing.write_text("keep me")
+    for out, named in ((tmp_path / "table.md", "names a file"), (existing, "is a file")):
+        assert main([command, str(store), "--out", str(out)]) == 2
+        (line,) = capsys.readouterr().err.strip().splitlines()
+        assert line.startswith(f"error: --out {out}: {named}") and "folder" in line
+    assert not (tmp_path / "table.md").exists() and existing.read_text() == "keep me"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["notes.txt", "results"]

@@ -89,3 +89,13 @@ def test_list_shows_algorithms_tasks_presets_and_keys(cli):
     assert "K: shifts of the next observation averaged" in text
     bad = cli("list", "--algo", "sac")
     assert bad.returncode == 2 and "'sac'" in bad.stderr
+
+
+def test_an_out_that_is_a_file_is_refused_and_left_as_it_was(cli, tmp_path):
+    out = tmp_path / "notes.txt"
+    out.write_text("keep me")
+    proc = cli(*BASE, "--algo", "rad", "--task", "dmc/cartpole-swingup", "--out", str(out))
+    assert proc.returncode == 2, proc.stderr
+    (line,) = proc.stderr.strip().splitlines()
+    assert f"--out {out}: is a file" in line and "folder" in line
+    assert out.read_text() == "keep me"

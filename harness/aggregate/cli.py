@@ -10,8 +10,10 @@ from __future__ import annotations
 
 import argparse
 import csv
+import functools
 import io
 import sys
+from collections.abc import Callable
 from pathlib import Path
 
 from harness.aggregate.compare import PAPER_TABLE, compare, load_paper_table
@@ -20,7 +22,7 @@ from harness.aggregate.compare import render_markdown as compare_markdown
 from harness.aggregate.output import write_text
 from harness.aggregate.results import Problem, Results, Run, load_results
 from harness.aggregate.table import FORMATS, RENDERERS, build_tables
-from harness.errors import UserError
+from harness.errors import UserError, check_folder
 
 # The figure, statistics and report modules load matplotlib and rliable (about 1.5 s), so
 # their handlers import them when they run, not when the harness CLI registers its commands.
@@ -35,6 +37,9 @@ DEFAULT_FRAMES = "100000,500000"
 """The paper's Table 2 frame counts."""
 
 DEFAULT_OUT = "paper_figures"
+
+OUTPUT_SUFFIXES = (".md", ".csv", ".tex", ".png", ".pdf", ".html")
+"""What the subcommands write; an `--out` ending in one of them was meant as a file."""
 
 
 def parse_frames(text: str) -> list[int]:
@@ -191,6 +196,17 @@ def run_report(args: argparse.Namespace) -> int:
     return 0
 
 
+def _into_out(handler: Callable[[argparse.Namespace], int]) -> Callable[..., int]:
+    """`handler`, after a check that `--out` can be the folder it writes into."""
+
+    @functools.wraps(handler)
+    def checked(args: argparse.Namespace) -> int:
+        check_folder("--out", args.out, OUTPUT_SUFFIXES)
+        return handler(args)
+
+    return checked
+
+
 def _common(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "dir", metavar="DIR", help="results folder (searched for seed_*/config.json)"
@@ -228,18 +244,18 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help=f"comma-separated frame counts, one block each (default: {DEFAULT_FRAMES})",
     )
     table.add_argument("--format", choices=tuple(FORMATS), default="md", help="default: md")
-    table.set_defaults(func=run_table)
+    table.set_defaults(func=_into_out(run_table))
 
     comp = subparsers.add_parser("compare", help="our numbers beside the paper's Table 2")
     _common(comp)
     _paper(comp)
-    comp.set_defaults(func=run_compare)
+    comp.set_defaults(func=_into_out(run_compare))
 
     plot = subparsers.add_parser("plot", help="Figure 4 or an ablation figure as PNG and PDF")
     _common(plot)
     plot.add_argument("--figure", choices=FIGURE_CHOICES, default="4", help="default: 4")
     _bootstrap(plot)
-    plot.set_defaults(func=run_plot)
+    plot.set_defaults(func=_into_out(run_plot))
 
     stats = subparsers.add_parser("stats", help="rliable aggregate statistics")
     _common(stats)
@@ -250,7 +266,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "--algos", default="", help="comma-separated algorithm ids (default: all found)"
     )
     _bootstrap(stats)
-    stats.set_defaults(func=run_stats)
+    stats.set_defaults(func=_into_out(run_stats))
 
     report = subparsers.add_parser("report", help="one self-contained HTML report")
     _common(report)
@@ -261,7 +277,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     _paper(report)
     _bootstrap(report)
-    report.set_defaults(func=run_report)
+    report.set_defaults(func=_into_out(run_report))
 
 
 def main(argv: list[str] | None = None) -> int:
