@@ -106,7 +106,8 @@ class DrQConfig:
 PRESETS: dict[str, dict] = {
     "paper": {},
     # cpu: 48 px, batch 64, a 2-layer conv trunk and 256-unit MLPs, so that 50k frames of
-    # cartpole-swingup fit in about 20 minutes of one CPU core (docs/validation.md).
+    # cartpole-swingup take about 20 minutes of one CPU core and the cpu preset's 300k about
+    # two hours (docs/validation.md).
     "cpu": {
         "render_size": 48,
         "batch_size": 64,

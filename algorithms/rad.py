@@ -125,7 +125,8 @@ class RADConfig:
 PRESETS: dict[str, dict] = {
     "paper": {},
     # cpu: crops of 48 from 56 px, batch 64, a 2-layer conv trunk and 256-unit MLPs, so that
-    # 50k frames of cartpole-swingup fit in about 15 minutes of one CPU core.
+    # the cpu preset's 300k frames of cartpole-swingup take about 80 minutes of one CPU core
+    # (docs/validation.md).
     "cpu": {
         "render_size": 56,
         "image_size": 48,

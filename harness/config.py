@@ -45,7 +45,9 @@ class TrainConfig:
 
 TRAIN_PRESETS: dict[str, dict] = {
     "paper": {},
-    "cpu": {"frames": 50_000, "eval_every_frames": 10_000, "eval_episodes": 5},
+    # 300k frames: where DrQ's and RAD's cpu presets leave the plateau near 200 on
+    # cartpole-swingup that every pixel agent here reaches by 50k (docs/validation.md).
+    "cpu": {"frames": 300_000, "eval_every_frames": 10_000, "eval_episodes": 5},
     "debug": {"frames": 2_000, "eval_every_frames": 1_000, "eval_episodes": 1},
 }
 

@@ -177,9 +177,9 @@ class SMuCoConfig:
 
 
 # Presets: the paper's settings are the defaults. `cpu` keeps the paper's networks and
-# shrinks views, V, T and batch so that a cpu-preset run (50k frames of cartpole-swingup)
-# takes 18-20 minutes on one CPU thread (measured, docs/validation.md); `debug`
-# shrinks every network and finishes in seconds.
+# shrinks views, V, T and batch so that 50k frames of cartpole-swingup take 18-20 minutes
+# on one CPU thread (measured, docs/validation.md); `debug` shrinks every network and
+# finishes in seconds.
 PRESETS: dict[str, dict] = {
     "paper": {},
     "cpu": {
