@@ -178,8 +178,8 @@ class SMuCoConfig:
 
 # Presets: the paper's settings are the defaults. `cpu` keeps the paper's networks and
 # shrinks views, V, T and batch so that 50k frames of cartpole-swingup take 18-20 minutes
-# on one CPU thread (measured, docs/validation.md); `debug` shrinks every network and
-# finishes in seconds.
+# on one CPU thread and the cpu preset's 300k about 110 (measured, docs/validation.md);
+# `debug` shrinks every network and finishes in seconds.
 PRESETS: dict[str, dict] = {
     "paper": {},
     "cpu": {
