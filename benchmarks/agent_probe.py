@@ -6,19 +6,22 @@ default the first run) plays cartpole-swingup episodes, and every observation is
 at each probed agent's render size, so all agents are probed on the same states. The
 representation each agent's critic reads is recorded at every step: the critic head's 50-d
 features for RAD and DrQ (RAD on the centre crop it acts on), the joint posterior's mean for
-SMuCo (on the views it acts with). A ridge read-out predicts the physical state (cart
-position, cosine and sine of the pole angle, cart velocity, pole angular velocity), and so
-does a small MLP read-out (the critic reads the features nonlinearly); each is scored by
+SMuCo (on the views it acts with, or on centre views with `--smuco-views center`: random
+acting views make one state's representation vary from call to call). A ridge read-out
+predicts the physical state (cart position, cosine and sine of the pole angle, cart
+velocity, pole angular velocity), and so does a small MLP read-out (the critic reads the features nonlinearly); each is scored by
 R^2 on held-out episodes, averaged over folds of whole episodes, and says how much of each
 quantity the representation carries. The same agent at its initial weights is the floor:
 what random features of these frames already carry.
 
 python benchmarks/agent_probe.py RUN_DIR [RUN_DIR ...] [--behaviour RUN_DIR] [--episodes 20]
+    [--smuco-views act|center]
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 from collections import deque
@@ -168,6 +171,12 @@ def main() -> None:
     p.add_argument("--ridge", type=float, default=1.0)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=1)
+    p.add_argument(
+        "--smuco-views",
+        choices=("act", "center"),
+        default="act",
+        help="SMuCo read on the views it acts with (its act_views) or on centre views",
+    )
     args = p.parse_args()
     if not 2 <= args.folds <= args.episodes:
         p.error(f"--folds {args.folds}: needs 2 <= folds <= --episodes ({args.episodes})")
@@ -190,6 +199,8 @@ def main() -> None:
         obs = np.stack(obs_by_size[cfg["agent"]["render_size"]])
         for trained in (True, False):
             agent, frames = load_agent(run, obs.shape[1:], action_dim, trained)
+            if cfg["algo"] == "smuco" and args.smuco_views == "center":
+                agent.cfg = dataclasses.replace(agent.cfg, act_views="center")
             x = features(agent, cfg["algo"], obs)
             weights = "trained" if trained else "initial"
             for name, score in zip(

@@ -3,9 +3,11 @@ against the bare forward-backward of one view encoder plus decoder in the same r
 
 python benchmarks/smuco_update.py [--views 1,2,5,10] [--seq-lens 1,5,10] [--batch 8]
                                   [--view-size 64] [--threads 1] [--device auto]
+                                  [--sac-views act,train]
 
 One SMuCo update encodes B (T+1) V views and decodes B T V of them (Algorithm 1, lines
-12-15: the representation step, then critic, actor and temperature). The bare baseline
+12-15: the representation step, then critic, actor and temperature); with `sac_views=act`
+(the default) it also encodes the B (T+1) V acting views SAC reads, forward only. The bare baseline
 pushes the same numbers of images through one ViewEncoder and one ViewDecoder, forward and
 backward, with no optimizer, views, fusion, losses or SAC: the ratio of the two throughputs
 is the cost of everything around the convolutions. Frames are random; the paper's networks
@@ -15,6 +17,7 @@ is the cost of everything around the convolutions. Frames are random; the paper'
 from __future__ import annotations
 
 import argparse
+import itertools
 import platform
 import time
 
@@ -86,6 +89,7 @@ def main() -> None:
     p.add_argument("--threads", type=int, default=0, help="torch CPU threads (0: default)")
     p.add_argument("--device", default="auto", choices=("auto", "cpu", "cuda"))
     p.add_argument("--reps", type=int, default=2, help="timed calls per setting")
+    p.add_argument("--sac-views", default="act", help="values of sac_views, e.g. act,train")
     args = p.parse_args()
     if args.threads > 0:
         torch.set_num_threads(args.threads)
@@ -101,27 +105,29 @@ def main() -> None:
     print(f"# SMuCo update, {hardware}, torch {torch.__version__}")
     print(f"# batch {args.batch}, {args.view_size}-px views rendered at {render}, paper networks")
     print(
-        "| V | T | views encoded | s/update | views/s (update) | views/s (bare enc+dec) "
-        "| update / bare |"
+        "| V | T | SAC views | views encoded | s/update | views/s (update) "
+        "| views/s (bare enc+dec) | update / bare |"
     )
-    print("|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|")
     replay = make_replay(render, 3, max(seq_lens) + 5)
     for v in (int(x) for x in args.views.split(",")):
-        for t in seq_lens:
+        for t, sac_views in itertools.product(seq_lens, args.sac_views.split(",")):
             cfg = SMuCoConfig(
                 render_size=render,
                 view_size=args.view_size,
                 num_views=v,
                 seq_len=t,
                 batch_size=args.batch,
+                sac_views=sac_views,
             )
-            images = args.batch * (t + 1) * v
+            images = args.batch * (t + 1) * v  # through Eq. 8's encoders, with gradient
             per_update = timed(update_step(cfg, replay, device), device, 1, args.reps)
             bare = bare_step(cfg, images, args.batch * t * v, device)
             per_bare = timed(bare, device, 1, args.reps)
             print(
-                f"| {v} | {t} | {images} | {per_update:.3f} | {images / per_update:.0f} | "
-                f"{images / per_bare:.0f} | {per_bare / per_update:.2f} |",
+                f"| {v} | {t} | {sac_views} | {images} | {per_update:.3f} | "
+                f"{images / per_update:.0f} | {images / per_bare:.0f} | "
+                f"{per_bare / per_update:.2f} |",
                 flush=True,
             )
 

@@ -76,6 +76,7 @@ def test_all_loss_terms_off_is_refused_naming_the_fields():
         ({"seq_len": 0}, "seq_len"),
         ({"view_generator": "blur"}, "view_generator"),
         ({"sac_input": "mode"}, "sac_input"),
+        ({"sac_views": "stored"}, "sac_views"),
         ({"discount": 1.5}, "discount"),
     ],
 )
@@ -150,6 +151,32 @@ def test_critic_reaches_the_encoder_only_when_switched_on(critic_trains_encoder)
     assert enc_ok and no_grad(model.decoders) and no_grad(model.prior)
     assert no_grad(agent.actor)
     assert all(torch.equal(a, b) for a, b in zip(before, agent.actor.parameters()))
+
+
+@pytest.mark.parametrize("sac_views", ["act", "train"])
+def test_sac_reads_the_representation_of_the_views_it_is_told_to(sac_views, monkeypatch):
+    """sac_views=act: SAC trains on the posterior of the centre views the agent acts on;
+    sac_views=train: on the posterior of Eq. 8's held random crops, which differ."""
+    agent, replay = make_agent(sac_views=sac_views, act_views="center", sac_input="mean")
+    seen = {}
+
+    def update_critic(h_obs, *rest):
+        seen["h"] = h_obs
+        return {}
+
+    monkeypatch.setattr(agent, "update_critic", update_critic)
+    monkeypatch.setattr(agent, "update_actor_and_temperature", lambda h: {})
+    state = replay.rng.bit_generator.state
+    agent.update(replay, 1)
+    replay.rng.bit_generator.state = state  # the same sequences again
+    batch = replay.sample_sequences(agent.cfg.batch_size, agent.cfg.seq_len)
+    obs = torch.as_tensor(batch["obs"])  # (B, T+1, cams, 3S, H, W)
+    with torch.no_grad():
+        post = agent.model.posterior(agent.acting_views(obs[:, :-1].flatten(0, 1)))
+    acted = post.mean.unflatten(0, obs.shape[:1] + (obs.shape[1] - 1,))
+    pick = agent.sac_steps(*batch["action"].shape[:2])
+    close = torch.allclose(seen["h"], acted[pick], atol=1e-6)
+    assert close if sac_views == "act" else not close
 
 
 def test_actor_step_trains_only_actor_and_temperature():

@@ -38,6 +38,7 @@ ACT_VIEWS = ("random", "center")
 PRIOR_EXPERTS = ("none", "standard_normal")
 SAC_INPUTS = ("sample", "mean")
 SAC_TRANSITIONS = ("all", "one")
+SAC_VIEWS = ("act", "train")
 
 
 @dataclass(frozen=True)
@@ -61,9 +62,10 @@ class SMuCoConfig:
     views_over_time: str = "held"
     """Our choice, docs/smuco.md: 'held' draws each view's transform once per sequence (a
     view is a virtual camera); 'fresh' draws it anew at every step."""
-    act_views: str = "random"
-    """Our choice, docs/smuco.md: views when acting and evaluating. 'random' uses the
-    training generator; 'center' uses the centre window of camera v mod cams for every view."""
+    act_views: str = "center"
+    """Our choice, docs/smuco.md: views when acting and evaluating. 'center' uses the centre
+    window of camera v mod cams for every view (as RAD evaluates on the centre crop);
+    'random' uses the training generator, drawn anew at every step."""
     frame_stack: int = 3
     """Frames stacked per view. Our choice: the paper does not say; 3 as RAD and DrQ, whose
     DMC settings the paper follows."""
@@ -123,6 +125,10 @@ class SMuCoConfig:
     sac_transitions: str = "all"
     """Our choice, docs/smuco.md: 'all' trains SAC on every transition of the B sampled
     sequences (B * T); 'one' on one transition drawn from each sequence (B, whatever T)."""
+    sac_views: str = "act"
+    """Our choice, docs/smuco.md: the views whose representation SAC trains on. 'act': the
+    views the agent acts with (act_views), as Algorithm 1 (lines 9-10) stores the z it acted
+    on; 'train': the views of Eq. 8's update (held random crops), the same z as line 12's."""
     critic_trains_encoder: bool = False
     """Whether the critic's gradient also trains the encoders. Algorithm 1 trains the
     encoder on Eq. 8 only (line 12) and the Q networks on L_Q (line 13), so False."""
@@ -174,12 +180,14 @@ class SMuCoConfig:
         check_choice(self, "prior_expert", PRIOR_EXPERTS)
         check_choice(self, "sac_input", SAC_INPUTS)
         check_choice(self, "sac_transitions", SAC_TRANSITIONS)
+        check_choice(self, "sac_views", SAC_VIEWS)
 
 
 # Presets: the paper's settings are the defaults. `cpu` keeps the paper's networks and
-# shrinks views, V, T and batch so that 50k frames of cartpole-swingup take 18-20 minutes
-# on one CPU thread and the cpu preset's 300k about 110 (measured, docs/validation.md);
-# `debug` shrinks every network and finishes in seconds.
+# shrinks views, V, T and batch so that 50k frames of cartpole-swingup took 18-20 minutes
+# on one CPU thread and the cpu preset's 300k about 110 with sac_views=train; the default
+# sac_views=act adds 15-28% per update (measured, docs/validation.md). `debug` shrinks
+# every network and finishes in seconds.
 PRESETS: dict[str, dict] = {
     "paper": {},
     "cpu": {
@@ -293,9 +301,10 @@ class SMuCoAgent:
         return views.transpose(1, 2)
 
     def acting_views(self, obs: torch.Tensor) -> torch.Tensor:
-        """V views of one observation: (1, cams, 3S, H, W) uint8 -> (1, V, 3S, s, s)."""
+        """V views of observations as the agent acts on them: (N, cams, 3S, H, W) uint8 ->
+        (N, V, 3S, s, s); random ones are drawn anew for every observation."""
         cfg = self.cfg
-        assert obs.ndim == 5, f"obs: expected (1, cams, 3S, H, W), got {tuple(obs.shape)}"
+        assert obs.ndim == 5, f"obs: expected (N, cams, 3S, H, W), got {tuple(obs.shape)}"
         if cfg.act_views == "random":
             return make_views(obs, cfg.num_views, cfg.view_generator, cfg.view_size)
         cams = torch.arange(cfg.num_views, device=obs.device) % obs.shape[1]
@@ -323,7 +332,14 @@ class SMuCoAgent:
         # Algorithm 1, line 12: the encoder, decoders and prior on Eq. 8.
         metrics, post, z = self.update_representation(views, action)
         # SAC reads the representations of this update's sequences, recomputed from the
-        # replay's frames by the current encoder (Algorithm 1 stores z; docs/smuco.md).
+        # replay's frames by the current encoder (Algorithm 1 stores z; docs/smuco.md): of
+        # the views the agent acts with, or of the training views just used.
+        if cfg.sac_views == "act":
+            b, steps = obs.shape[:2]
+            views = self.acting_views(obs.flatten(0, 1)).unflatten(0, (b, steps))
+            with torch.no_grad():
+                post = self.model.posterior(views.flatten(0, 1)).unflatten(0, (b, steps))
+                z = post.rsample()
         h = z if cfg.sac_input == "sample" else post.mean  # (B, T+1, D)
         pick = self.sac_steps(action.shape[0], action.shape[1])
         transitions = (h[:, :-1], action, reward, discount, h[:, 1:])
