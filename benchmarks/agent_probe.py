@@ -9,9 +9,9 @@ features for RAD and DrQ (RAD on the centre crop it acts on), the joint posterio
 SMuCo (on the views it acts with, or on centre views with `--smuco-views center`: random
 acting views make one state's representation vary from call to call). A ridge read-out
 predicts the physical state (cart position, cosine and sine of the pole angle, cart
-velocity, pole angular velocity), and so does a small MLP read-out (the critic reads the features nonlinearly); each is scored by
-R^2 on held-out episodes, averaged over folds of whole episodes, and says how much of each
-quantity the representation carries. The same agent at its initial weights is the floor:
+velocity, pole angular velocity), and so does a small MLP read-out (the critic reads the
+features nonlinearly); each is scored by R^2 on held-out episodes, averaged over folds of
+whole episodes, and says how much of each quantity the representation carries. The same agent at its initial weights is the floor:
 what random features of these frames already carry.
 
 python benchmarks/agent_probe.py RUN_DIR [RUN_DIR ...] [--behaviour RUN_DIR] [--episodes 20]
@@ -24,7 +24,6 @@ import argparse
 import dataclasses
 import json
 import os
-from collections import deque
 from pathlib import Path
 
 os.environ.setdefault("MUJOCO_GL", "egl")
@@ -77,56 +76,73 @@ def load_agent(run: Path, shape: tuple[int, ...], action_dim: int, trained: bool
 
 
 def play(behaviour: Path, sizes: set[int], episodes: int, seed: int):
-    """Episodes of cartpole-swingup under the behaviour run's stochastic policy, each
-    observation also rendered at every size in `sizes`: (observations per size, states,
-    episode index per row, mean return, action dimension)."""
+    """Episodes of cartpole-swingup under the behaviour run's stochastic policy, every frame
+    also rendered at each size in `sizes`. Returns one record per episode, with its single
+    frames per size (steps + 1, each (1, 3, H, W)) and its actions, rewards and states
+    (cart x, cos and sin of the angle, cart velocity, angular velocity) per step, and the
+    action dimension."""
     cfg = json.loads((behaviour / "config.json").read_text())
     agent_cfg = cfg["agent"]
-    stack = agent_cfg["frame_stack"]
     env = make_env(
         cfg["task"],
         seed=seed,
         render_size=agent_cfg["render_size"],
-        frame_stack=stack,
+        frame_stack=agent_cfg["frame_stack"],
         action_repeat=cfg["train"]["action_repeat"] or None,
     )
     shape, action_dim = env.observation_space.shape, env.action_space.shape[0]
     actor, _ = load_agent(behaviour, shape, action_dim, trained=True)
     physics = env._env.physics
-
-    def render(size: int) -> np.ndarray:
-        return physics.render(size, size, camera_id=0).transpose(2, 0, 1)[None]
-
-    obs_by_size: dict[int, list[np.ndarray]] = {s: [] for s in sizes}
-    states, episode, returns = [], [], []
-    for k in range(episodes):
+    out = []
+    for _ in range(episodes):
         obs, _ = env.reset()
-        recent = {s: deque([render(s)] * stack, maxlen=stack) for s in sizes}
-        done, total = False, 0.0
-        while not done:
+        ep = {"frames": {s: [] for s in sizes}, "action": [], "reward": [], "state": []}
+        done = False
+        while True:
             for s in sizes:
-                obs_by_size[s].append(np.concatenate(list(recent[s]), axis=1))
+                ep["frames"][s].append(physics.render(s, s, camera_id=0).transpose(2, 0, 1)[None])
+            if done:
+                break
             qpos, qvel = physics.data.qpos, physics.data.qvel
-            states.append([qpos[0], np.cos(qpos[1]), np.sin(qpos[1]), qvel[0], qvel[1]])
-            episode.append(k)
-            obs, reward, terminated, truncated, _ = env.step(actor.act(obs, sample=True))
-            for s in sizes:
-                recent[s].append(render(s))
-            total += reward
+            ep["state"].append([qpos[0], np.cos(qpos[1]), np.sin(qpos[1]), qvel[0], qvel[1]])
+            action = actor.act(obs, sample=True)
+            obs, reward, terminated, truncated, _ = env.step(action)
+            ep["action"].append(action)
+            ep["reward"].append(reward)
             done = terminated or truncated
-        returns.append(total)
-    states_t = torch.tensor(states, dtype=torch.float64)
-    return obs_by_size, states_t, np.array(episode), float(np.mean(returns)), action_dim
+        out.append(ep)
+    return out, action_dim
+
+
+def stacked(episodes: list[dict], size: int, stack: int) -> np.ndarray:
+    """The observation before every step, `stack` frames of `size` px, the first frame
+    repeated at an episode's start as the environment stacks them: (steps, 1, 3S, H, W)."""
+    obs = []
+    for ep in episodes:
+        frames = ep["frames"][size]
+        for t in range(len(ep["action"])):
+            past = [frames[max(t - k, 0)] for k in range(stack - 1, -1, -1)]
+            obs.append(np.concatenate(past, axis=1))
+    return np.stack(obs)
+
+
+def states_of(episodes: list[dict]) -> tuple[torch.Tensor, np.ndarray]:
+    """The states of every step (steps, 5) and the episode index of each."""
+    states = torch.tensor([s for ep in episodes for s in ep["state"]], dtype=torch.float64)
+    index = np.concatenate([np.full(len(ep["action"]), k) for k, ep in enumerate(episodes)])
+    return states, index
 
 
 def r2(pred: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
     return 1.0 - (pred - y).pow(2).mean(0) / y.var(0)
 
 
-def readouts(x: torch.Tensor, y: torch.Tensor, train: np.ndarray, ridge: float, seed: int):
-    """Held-out R^2 per column of y for two read-outs of y from x, both fitted on the rows
-    `train`: ridge regression (with a bias) and an MLP (two hidden layers of 64, Adam at
-    1e-3, 1,000 full-batch steps)."""
+def readouts(
+    x: torch.Tensor, y: torch.Tensor, train: np.ndarray, ridge: float, seed: int, mlp: bool = True
+):
+    """Held-out R^2 per column of y for the read-outs of y from x, fitted on the rows
+    `train`: ridge regression (with a bias) and, with `mlp`, an MLP (two hidden layers of
+    64, Adam at 1e-3, 1,000 full-batch steps)."""
     test = ~train
     mu, sd = x[train].mean(0), x[train].std(0).clamp_min(1e-8)
     x = (x - mu) / sd
@@ -135,6 +151,8 @@ def readouts(x: torch.Tensor, y: torch.Tensor, train: np.ndarray, ridge: float, 
     gram = xb[train].T @ xb[train] + ridge * torch.eye(xb.shape[1], dtype=x.dtype)
     w = torch.linalg.solve(gram, xb[train].T @ y[train])
     linear = r2(xb[test] @ w, y[test])
+    if not mlp:
+        return (linear,)
     torch.manual_seed(seed)
     net = torch.nn.Sequential(
         torch.nn.Linear(x.shape[1], 64),
@@ -150,13 +168,12 @@ def readouts(x: torch.Tensor, y: torch.Tensor, train: np.ndarray, ridge: float, 
         loss.backward()
         opt.step()
     with torch.no_grad():
-        mlp = r2(net(x[test]), y[test])
-    return linear, mlp
+        return linear, r2(net(x[test]), y[test])
 
 
-def cross_validated(x, y, episode, folds: int, ridge: float, seed: int):
+def cross_validated(x, y, episode, folds: int, ridge: float, seed: int, mlp: bool = True):
     """Mean held-out R^2 of each read-out over `folds` folds of whole episodes."""
-    scores = [readouts(x, y, episode % folds != f, ridge, seed) for f in range(folds)]
+    scores = [readouts(x, y, episode % folds != f, ridge, seed, mlp) for f in range(folds)]
     return tuple(torch.stack(s).mean(0) for s in zip(*scores))
 
 
@@ -188,7 +205,9 @@ def main() -> None:
     if tasks != {TASK}:
         p.error(f"runs of {', '.join(sorted(tasks))}: this probe reads the state of {TASK} only")
     sizes = {c["agent"]["render_size"] for c in configs.values()}
-    obs_by_size, states, episode, ret, action_dim = play(behaviour, sizes, args.episodes, args.seed)
+    episodes, action_dim = play(behaviour, sizes, args.episodes, args.seed)
+    states, episode = states_of(episodes)
+    ret = np.mean([sum(ep["reward"]) for ep in episodes])
     print(
         f"{len(episode)} steps of {args.episodes} episodes under {behaviour}'s policy "
         f"(return {ret:.0f}); held-out R^2 per quantity, mean over {args.folds} folds of episodes"
@@ -196,7 +215,7 @@ def main() -> None:
     print("| run | frames | weights | read-out | " + " | ".join(QUANTITIES) + " |")
     print("|---|---:|---|---|" + "---:|" * len(QUANTITIES))
     for run, cfg in configs.items():
-        obs = np.stack(obs_by_size[cfg["agent"]["render_size"]])
+        obs = stacked(episodes, cfg["agent"]["render_size"], cfg["agent"]["frame_stack"])
         for trained in (True, False):
             agent, frames = load_agent(run, obs.shape[1:], action_dim, trained)
             if cfg["algo"] == "smuco" and args.smuco_views == "center":

@@ -7,10 +7,10 @@ python benchmarks/smuco_update.py [--views 1,2,5,10] [--seq-lens 1,5,10] [--batc
 
 One SMuCo update encodes B (T+1) V views and decodes B T V of them (Algorithm 1, lines
 12-15: the representation step, then critic, actor and temperature); with `sac_views=act`
-(the default) it also encodes the B (T+1) V acting views SAC reads, forward only. The bare baseline
-pushes the same numbers of images through one ViewEncoder and one ViewDecoder, forward and
-backward, with no optimizer, views, fusion, losses or SAC: the ratio of the two throughputs
-is the cost of everything around the convolutions. Frames are random; the paper's networks
+(the default) it also encodes the B (T+1) V acting views SAC reads, forward only. The bare
+baseline pushes the same numbers of images through one ViewEncoder and one ViewDecoder,
+forward and backward, with no optimizer, views, fusion, losses or SAC: the ratio of the two
+throughputs is the cost of everything around the convolutions. Frames are random; the paper's networks
 (Appendix A.2) are used at any batch.
 """
 

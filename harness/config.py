@@ -70,7 +70,7 @@ def field_docs(cls: type) -> dict[str, str]:
     return docs
 
 
-def _field_types(cls: type) -> dict[str, type]:
+def field_types(cls: type) -> dict[str, type]:
     hints = typing.get_type_hints(cls)
     return {f.name: hints[f.name] for f in dataclasses.fields(cls)}
 
@@ -188,7 +188,7 @@ def resolve(
     check_names([algo], preset)
     check_tasks([task], None)
     entry = ALGORITHMS[algo]
-    train_types, agent_types = _field_types(TrainConfig), _field_types(entry.config)
+    train_types, agent_types = field_types(TrainConfig), field_types(entry.config)
     overrides = dict(overrides or {})
     for key in overrides:
         if key not in train_types and key not in agent_types:

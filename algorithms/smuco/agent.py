@@ -339,7 +339,7 @@ class SMuCoAgent:
             views = self.acting_views(obs.flatten(0, 1)).unflatten(0, (b, steps))
             with torch.no_grad():
                 post = self.model.posterior(views.flatten(0, 1)).unflatten(0, (b, steps))
-                z = post.rsample()
+                z = post.rsample() if cfg.sac_input == "sample" else post.mean
         h = z if cfg.sac_input == "sample" else post.mean  # (B, T+1, D)
         pick = self.sac_steps(action.shape[0], action.shape[1])
         transitions = (h[:, :-1], action, reward, discount, h[:, 1:])
