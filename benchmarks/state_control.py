@@ -7,21 +7,33 @@ update per agent step, the task's action repeat). Only the input differs: dm_con
 state vector instead of frames, so no encoder. If this learns a task in a budget where the
 pixel agents do not, the gap at that budget is perception, not the reinforcement learning.
 
+With `--features RUN_DIR` the same SAC reads, instead of the state, the representation that
+run's critic reads (agent_probe.features: RAD's and DrQ's 50-d critic features, SMuCo's
+posterior mean on centre views), computed from the frames by that run's encoder frozen at
+its last checkpoint (or at its initial weights with `--initial`). Whether SAC learns from a
+frozen representation as it learns from the state says whether the representation holds
+what control needs, apart from how it was co-trained.
+
 python benchmarks/state_control.py [--task dmc/cartpole-swingup] [--frames 50000] [--seeds 3]
+    [--features RUN_DIR [--initial]]
 """
 
 from __future__ import annotations
 
 import argparse
 import copy
+import dataclasses
+import json
 import math
 import os
 import time
+from pathlib import Path
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
+from agent_probe import features, load_agent  # noqa: E402
 from dm_control import suite  # noqa: E402
 
 from algorithms.common.sac import (  # noqa: E402
@@ -35,7 +47,7 @@ from algorithms.common.sac import (  # noqa: E402
     td_target,
     temperature_loss,
 )
-from tasks import get_task  # noqa: E402
+from tasks import get_task, make_env  # noqa: E402
 
 
 class StateEnv:
@@ -66,10 +78,56 @@ class StateEnv:
         return self._state(time_step), reward, time_step.last()
 
 
-def run(task_id: str, frames: int, seed: int, eval_every: int, eval_episodes: int) -> list:
+class FeatureEnv:
+    """The harness's pixel environment, observed through a frozen agent's representation."""
+
+    def __init__(self, task_id: str, seed: int, agent, algo: str, cfg: dict) -> None:
+        self.agent, self.algo = agent, algo
+        self.repeat = cfg["train"]["action_repeat"] or get_task(task_id).action_repeat
+        self.env = make_env(
+            task_id,
+            seed=seed,
+            render_size=cfg["agent"]["render_size"],
+            frame_stack=cfg["agent"]["frame_stack"],
+            action_repeat=self.repeat,
+        )
+        self.action_dim = self.env.action_space.shape[0]
+
+    def _features(self, obs: np.ndarray) -> np.ndarray:
+        return features(self.agent, self.algo, obs[None])[0].float().numpy()
+
+    def reset(self) -> np.ndarray:
+        return self._features(self.env.reset()[0])
+
+    def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool]:
+        obs, reward, terminated, truncated, _ = self.env.step(action)
+        return self._features(obs), reward, terminated or truncated
+
+
+def frozen_representation(run_dir: Path, task_id: str, trained: bool):
+    """A maker of FeatureEnvs over `run_dir`'s agent, and the frames it had trained for."""
+    cfg = json.loads((run_dir / "config.json").read_text())
+    if cfg["task"] != task_id:
+        raise SystemExit(f"--features {run_dir}: trained on {cfg['task']}, not {task_id}")
+    probe = make_env(
+        task_id,
+        seed=0,
+        render_size=cfg["agent"]["render_size"],
+        frame_stack=cfg["agent"]["frame_stack"],
+    )
+    shape, action_dim = probe.observation_space.shape, probe.action_space.shape[0]
+    agent, frames = load_agent(run_dir, shape, action_dim, trained)
+    if cfg["algo"] == "smuco":  # one representation per state, whatever views it acted on
+        agent.cfg = dataclasses.replace(agent.cfg, act_views="center")
+    return (lambda task, seed: FeatureEnv(task, seed, agent, cfg["algo"], cfg)), frames
+
+
+def run(
+    task_id: str, frames: int, seed: int, eval_every: int, eval_episodes: int, make=StateEnv
+) -> list:
     torch.manual_seed(seed)
     rng = np.random.default_rng(seed)
-    env, eval_env = StateEnv(task_id, seed), StateEnv(task_id, seed + 1000)
+    env, eval_env = make(task_id, seed), make(task_id, seed + 1000)
     obs = env.reset()
     dim, act_dim = obs.shape[0], env.action_dim
     actor = Actor(dim, act_dim, 256, (-10.0, 2.0))
@@ -135,6 +193,7 @@ def run(task_id: str, frames: int, seed: int, eval_every: int, eval_episodes: in
                 soft_update(critic, target, 0.01)
         if (step * env.repeat) % eval_every == 0:
             curve.append((step * env.repeat, evaluate()))
+            print(f"  seed {seed}, {curve[-1][0]:,} frames: {curve[-1][1]:.0f}", flush=True)
     return curve
 
 
@@ -146,12 +205,22 @@ def main() -> None:
     p.add_argument("--eval-every", type=int, default=10_000)
     p.add_argument("--eval-episodes", type=int, default=5)
     p.add_argument("--threads", type=int, default=1)
+    p.add_argument(
+        "--features", type=Path, help="a run folder: SAC reads its frozen representation"
+    )
+    p.add_argument("--initial", action="store_true", help="with --features: its initial weights")
     args = p.parse_args()
     torch.set_num_threads(args.threads)
+    make, source = StateEnv, "the state"
+    if args.features:
+        make, frames = frozen_representation(args.features, args.task, not args.initial)
+        source = f"the frozen representation of {args.features} at {frames:,} frames"
+    elif args.initial:
+        p.error("--initial needs --features")
     curves, start = [], time.perf_counter()
     for seed in range(args.seeds):
-        curves.append(run(args.task, args.frames, seed, args.eval_every, args.eval_episodes))
-    print(f"{args.task}: SAC from the state, DrQ's cpu-preset SAC settings, {args.seeds} seeds")
+        curves.append(run(args.task, args.frames, seed, args.eval_every, args.eval_episodes, make))
+    print(f"{args.task}: SAC from {source}, DrQ's cpu-preset SAC settings, {args.seeds} seeds")
     print("| frames | mean ± std over seeds | per seed |\n|---:|---:|---|")
     for k, (frame, _) in enumerate(curves[0]):
         r = np.array([c[k][1] for c in curves])
