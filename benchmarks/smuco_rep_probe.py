@@ -9,14 +9,18 @@ posterior's mean (on centre views, so the read-out sees no crop noise) predicts 
 physical state, scored by R^2 on held-out episodes (folds of whole episodes). This
 separates what the objective and the view settings let the encoder carry from what the
 co-trained SAC does with it; each `--set` is one configuration, compared on the same frames.
+`--save DIR` writes the representation of one configuration after its last step as a run
+folder (config.json and checkpoint.pt, with SAC at its initial weights), which
+`benchmarks/state_control.py --features DIR` trains SAC on, frozen.
 
 python benchmarks/smuco_rep_probe.py --set render_size=56,view_size=48 --set use_rec=false \
-    --steps 500,1000,2000,4000
+    --steps 500,1000,2000,4000 [--save DIR]
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import time
@@ -77,7 +81,12 @@ def main() -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--start-from", type=Path, help="a SMuCo run: start from its checkpoint")
+    p.add_argument("--save", type=Path, help="a new folder: the trained model as a run folder")
     args = p.parse_args()
+    if args.save and len(args.set) > 1:
+        p.error(f"--save keeps one configuration; got {len(args.set)} --set")
+    if args.save and args.save.exists():
+        p.error(f"--save {args.save}: already exists; name a new folder")
     torch.set_num_threads(args.threads)
     checkpoints = sorted(int(s) for s in args.steps.split(","))
     base = PRESETS["cpu"]
@@ -123,6 +132,26 @@ def main() -> None:
             cells = " | ".join(f"{v:.2f}" for v in linear.tolist())
             rate = f"{seconds / done:.3f}" if done else "–"
             print(f"| {text} | {done} | {rate} | {cells} |", flush=True)
+        if args.save:
+            save(args.save, agent, cfg, args)
+
+
+def save(folder: Path, agent: SMuCoAgent, cfg: SMuCoConfig, args) -> None:
+    """The probe's model as a run folder that agent_probe.load_agent reads."""
+    behaviour = json.loads((args.behaviour / "config.json").read_text())
+    folder.mkdir(parents=True)
+    config = {
+        "algo": "smuco",
+        "task": TASK,
+        "seed": args.seed,
+        "agent": dataclasses.asdict(cfg),
+        "train": {"action_repeat": behaviour["train"]["action_repeat"]},
+        "made_by": "benchmarks/smuco_rep_probe.py, Eq. 8 only on the frames of "
+        f"{args.episodes} episodes of {args.behaviour}; steps {args.steps}",
+    }
+    (folder / "config.json").write_text(json.dumps(config, indent=2) + "\n")
+    torch.save({"agent": agent.state_dict(), "counters": {"frame": 0}}, folder / "checkpoint.pt")
+    print(f"saved the model of {config['made_by']} in {folder}")
 
 
 if __name__ == "__main__":

@@ -214,7 +214,8 @@ def main() -> None:
     make, source = StateEnv, "the state"
     if args.features:
         make, frames = frozen_representation(args.features, args.task, not args.initial)
-        source = f"the frozen representation of {args.features} at {frames:,} frames"
+        source = f"the frozen representation of {args.features}"
+        source += f" at {frames:,} frames" if frames else ""
     elif args.initial:
         p.error("--initial needs --features")
     curves, start = [], time.perf_counter()
