@@ -213,6 +213,10 @@ def main() -> None:
     torch.set_num_threads(args.threads)
     make, source = StateEnv, "the state"
     if args.features:
+        needed = ["config.json"] + ([] if args.initial else ["checkpoint.pt"])
+        missing = [name for name in needed if not (args.features / name).is_file()]
+        if missing:
+            p.error(f"--features {args.features}: no {' or '.join(missing)}; give a run folder")
         make, frames = frozen_representation(args.features, args.task, not args.initial)
         source = f"the frozen representation of {args.features}"
         source += f" at {frames:,} frames" if frames else ""
