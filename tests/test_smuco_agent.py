@@ -92,6 +92,15 @@ def test_paper_defaults():
     assert cfg.use_rec and cfg.use_ll and cfg.use_tc and cfg.view_generator == "crop"
 
 
+def test_only_the_cpu_preset_lets_the_critic_train_the_encoders():
+    # Algorithm 1 (line 12) as the paper preset; Section 3's co-training reading on the cpu
+    # preset, where Eq. 8 alone does not give SAC a usable z (docs/smuco.md); a --set wins.
+    on = {p: resolve("smuco", TASK, 0, p).agent.critic_trains_encoder for p in ("paper", "cpu")}
+    assert on == {"paper": False, "cpu": True}
+    off = {"critic_trains_encoder": "false"}
+    assert not resolve("smuco", TASK, 0, "cpu", overrides=off).agent.critic_trains_encoder
+
+
 # -- loss switches and gradient isolation
 
 

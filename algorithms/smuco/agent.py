@@ -131,7 +131,8 @@ class SMuCoConfig:
     on; 'train': the views of Eq. 8's update (held random crops), the same z as line 12's."""
     critic_trains_encoder: bool = False
     """Whether the critic's gradient also trains the encoders. Algorithm 1 trains the
-    encoder on Eq. 8 only (line 12) and the Q networks on L_Q (line 13), so False."""
+    encoder on Eq. 8 only (line 12) and the Q networks on L_Q (line 13), so False here; the
+    `cpu` preset sets True, Section 3's co-training reading (docs/smuco.md)."""
     # -- replay and loop
     replay_capacity: int = 100_000
     """Transitions kept in the replay. Our choice: as RAD and DrQ."""
@@ -186,8 +187,10 @@ class SMuCoConfig:
 # Presets: the paper's settings are the defaults. `cpu` keeps the paper's networks and
 # shrinks views, V, T and batch so that 50k frames of cartpole-swingup took 18-20 minutes
 # on one CPU thread and the cpu preset's 300k about 110 with sac_views=train; the default
-# sac_views=act adds 15-28% per update (measured, docs/validation.md). `debug` shrinks
-# every network and finishes in seconds.
+# sac_views=act adds 15-28% per update and the critic's gradient into the encoders about 15%
+# more (measured, docs/validation.md). `cpu` lets the critic train the encoders (Section 3's
+# co-training reading, docs/smuco.md): at its scale SAC does not learn from z shaped by
+# Eq. 8 alone. `debug` shrinks every network and finishes in seconds.
 PRESETS: dict[str, dict] = {
     "paper": {},
     "cpu": {
@@ -197,6 +200,7 @@ PRESETS: dict[str, dict] = {
         "seq_len": 2,
         "batch_size": 32,
         "seed_steps": 250,
+        "critic_trains_encoder": True,
     },
     "debug": {
         "render_size": 20,
