@@ -104,9 +104,7 @@ def main() -> None:
     else:
         trunk = ConvTrunk(tuple(frames.shape[1:]), args.layers, 32)
         encoder = nn.Sequential(trunk, Head(trunk.out_dim, 50))
-
-        def represent(x: torch.Tensor) -> torch.Tensor:
-            return encoder(x)
+        represent = encoder
 
         def augment(x: torch.Tensor) -> torch.Tensor:
             return random_shift(x, 4, gen)
