@@ -12,7 +12,7 @@ setup:
 
 # The main job: DrQ and SMuCo side by side on cartpole-swingup (cpu preset, one core each,
 # DEMO_FRAMES frames, an evaluation every 5k), then their learning curves.
-DEMO_FRAMES ?= 20000
+DEMO_FRAMES ?= 10000
 demo: setup
 	$(VENV)/bin/harness run --algo drq,smuco --task dmc/cartpole-swingup --preset cpu --seeds 1 \
 		--frames $(DEMO_FRAMES) --set eval_every_frames=5000 --executor local --threads 1 --out $(OUT)

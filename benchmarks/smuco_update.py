@@ -3,11 +3,13 @@ against the bare forward-backward of one view encoder plus decoder in the same r
 
 python benchmarks/smuco_update.py [--views 1,2,5,10] [--seq-lens 1,5,10] [--batch 8]
                                   [--view-size 64] [--threads 1] [--device auto]
-                                  [--sac-views act,train]
+                                  [--sac-views act,train] [--critic-trains-encoder false,true]
 
 One SMuCo update encodes B (T+1) V views and decodes B T V of them (Algorithm 1, lines
 12-15: the representation step, then critic, actor and temperature); with `sac_views=act`
-(the default) it also encodes the B (T+1) V acting views SAC reads, forward only. The bare
+(the default) it also encodes the B (T+1) V acting views SAC reads, forward only, and with
+`critic_trains_encoder=true` (the `cpu` preset's) it encodes SAC's B T V views once more, with
+gradient, for the critic's step. The bare
 baseline pushes the same numbers of images through one ViewEncoder and one ViewDecoder,
 forward and backward, with no optimizer, views, fusion, losses or SAC: the ratio of the two
 throughputs is the cost of everything around the convolutions. Frames are random; the paper's networks
@@ -90,7 +92,18 @@ def main() -> None:
     p.add_argument("--device", default="auto", choices=("auto", "cpu", "cuda"))
     p.add_argument("--reps", type=int, default=2, help="timed calls per setting")
     p.add_argument("--sac-views", default="act", help="values of sac_views, e.g. act,train")
+    p.add_argument(
+        "--critic-trains-encoder",
+        default="false",
+        help="values of critic_trains_encoder, e.g. false,true",
+    )
     args = p.parse_args()
+    flags = {"false": False, "true": True}
+    cte_values = []
+    for text in args.critic_trains_encoder.split(","):
+        if text.lower() not in flags:
+            p.error(f"--critic-trains-encoder {text!r}: valid values are false, true")
+        cte_values.append(flags[text.lower()])
     if args.threads > 0:
         torch.set_num_threads(args.threads)
     name = args.device if args.device != "auto" else "cuda" if torch.cuda.is_available() else "cpu"
@@ -105,13 +118,14 @@ def main() -> None:
     print(f"# SMuCo update, {hardware}, torch {torch.__version__}")
     print(f"# batch {args.batch}, {args.view_size}-px views rendered at {render}, paper networks")
     print(
-        "| V | T | SAC views | views encoded | s/update | views/s (update) "
-        "| views/s (bare enc+dec) | update / bare |"
+        "| V | T | SAC views | critic trains encoders | views encoded | s/update "
+        "| views/s (update) | views/s (bare enc+dec) | update / bare |"
     )
-    print("|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|")
     replay = make_replay(render, 3, max(seq_lens) + 5)
     for v in (int(x) for x in args.views.split(",")):
-        for t, sac_views in itertools.product(seq_lens, args.sac_views.split(",")):
+        settings = itertools.product(seq_lens, args.sac_views.split(","), cte_values)
+        for t, sac_views, cte in settings:
             cfg = SMuCoConfig(
                 render_size=render,
                 view_size=args.view_size,
@@ -119,13 +133,14 @@ def main() -> None:
                 seq_len=t,
                 batch_size=args.batch,
                 sac_views=sac_views,
+                critic_trains_encoder=cte,
             )
             images = args.batch * (t + 1) * v  # through Eq. 8's encoders, with gradient
             per_update = timed(update_step(cfg, replay, device), device, 1, args.reps)
             bare = bare_step(cfg, images, args.batch * t * v, device)
             per_bare = timed(bare, device, 1, args.reps)
             print(
-                f"| {v} | {t} | {sac_views} | {images} | {per_update:.3f} | "
+                f"| {v} | {t} | {sac_views} | {'yes' if cte else 'no'} | {images} | {per_update:.3f} | "
                 f"{images / per_update:.0f} | {images / per_bare:.0f} | "
                 f"{per_bare / per_update:.2f} |",
                 flush=True,

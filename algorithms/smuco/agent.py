@@ -186,11 +186,11 @@ class SMuCoConfig:
 
 # Presets: the paper's settings are the defaults. `cpu` keeps the paper's networks and
 # shrinks views, V, T and batch so that 50k frames of cartpole-swingup took 18-20 minutes
-# on one CPU thread and the cpu preset's 300k about 110 with sac_views=train; the default
-# sac_views=act adds 15-28% per update and the critic's gradient into the encoders about 15%
-# more (measured, docs/validation.md). `cpu` lets the critic train the encoders (Section 3's
-# co-training reading, docs/smuco.md): at its scale SAC does not learn from z shaped by
-# Eq. 8 alone. `debug` shrinks every network and finishes in seconds.
+# on one CPU thread of the first development machine, with sac_views=train and no critic
+# gradient into the encoders; the critic's gradient adds 30-50% per update (measured,
+# docs/benchmarks.md), and a 300k-frame run takes hours. `cpu` lets the critic train the
+# encoders (Section 3's co-training reading, docs/smuco.md): at its scale SAC does not learn
+# from z shaped by Eq. 8 alone. `debug` shrinks every network and finishes in seconds.
 PRESETS: dict[str, dict] = {
     "paper": {},
     "cpu": {
