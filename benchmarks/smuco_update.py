@@ -29,6 +29,8 @@ import torch
 from algorithms.common.replay import Replay
 from algorithms.smuco import SMuCoAgent, SMuCoConfig
 from algorithms.smuco.model import ViewDecoder, ViewEncoder
+from harness.config import parse_value
+from harness.errors import UserError
 
 
 def sync(device: torch.device) -> None:
@@ -98,12 +100,13 @@ def main() -> None:
         help="values of critic_trains_encoder, e.g. false,true",
     )
     args = p.parse_args()
-    flags = {"false": False, "true": True}
-    cte_values = []
-    for text in args.critic_trains_encoder.split(","):
-        if text.lower() not in flags:
-            p.error(f"--critic-trains-encoder {text!r}: valid values are false, true")
-        cte_values.append(flags[text.lower()])
+    try:  # booleans as the harness's --set reads them
+        cte_values = [
+            parse_value("critic_trains_encoder", text, bool)
+            for text in args.critic_trains_encoder.split(",")
+        ]
+    except UserError as e:
+        p.error(f"--critic-trains-encoder: {e}")
     if args.threads > 0:
         torch.set_num_threads(args.threads)
     name = args.device if args.device != "auto" else "cuda" if torch.cuda.is_available() else "cpu"
