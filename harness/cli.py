@@ -54,6 +54,12 @@ def build_parser() -> argparse.ArgumentParser:
         "new one, from their last checkpoint (recorded in config.json under 'extensions')",
     )
     run.add_argument(
+        "--restart",
+        action="store_true",
+        help="train from frame 0 the runs whose eval.csv/train.csv have no checkpoint to resume "
+        "from, moving their files aside to <run>/.restart-<time>/ (never deleted)",
+    )
+    run.add_argument(
         "--out", type=Path, default=Path("results"), help="results folder (default results)"
     )
     run.add_argument(
@@ -140,19 +146,19 @@ def build_parser() -> argparse.ArgumentParser:
 
 def cmd_run(args: argparse.Namespace) -> int:
     from harness.config import parse_overrides
+    from harness.executors.common import summary_line
     from harness.runner import (
         describe,
         expand,
         extend_budgets,
         parse_sweeps,
-        run_inline,
-        summary_line,
-        update_manifest,
+        record_expansion,
+        restart_runs,
     )
 
     settings = None
     if args.executor == "slurm":
-        from harness.slurm import load_settings
+        from harness.executors.slurm import load_settings
 
         settings = load_settings(
             args.slurm_config,
@@ -182,6 +188,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         sweep=parse_sweeps(args.sweep),
         study=args.study,
         extend=args.extend,
+        restart=args.restart,
     )
     if args.executor != "slurm":  # a Slurm job checks the device of the node it runs on
         from harness.loop import resolve_device
@@ -190,23 +197,27 @@ def cmd_run(args: argparse.Namespace) -> int:
     if args.extend:
         extended = extend_budgets(runs)
         print(f"--extend: {len(extended)} runs continue to a larger budget", flush=True)
+    if args.restart:
+        restart_runs(runs)
     print(describe(runs), flush=True)
-    update_manifest(args.out, runs)
+    record_expansion(args.out, runs)
     train_kwargs = {"device": args.device, "tensorboard": args.tensorboard}
     extra = ""
     if args.executor == "inline":
+        from harness.executors.inline import run_inline
+
         counts = run_inline(
             runs, threads=args.threads, progress=not args.no_progress, **train_kwargs
         )
     elif args.executor == "local":
-        from harness.executors import default_workers, run_local, threads_per_run
+        from harness.executors.local import default_workers, run_local, threads_per_run
 
         workers = args.workers or default_workers(args.threads)
         threads = threads_per_run(args.threads, workers)
         print(f"local executor: at most {workers} runs at once, {threads} threads each")
         counts = run_local(runs, workers, threads=threads, progress=False, **train_kwargs)
     else:
-        from harness.slurm import run_slurm
+        from harness.executors.slurm import run_slurm
 
         counts, queued = run_slurm(
             runs,

@@ -10,10 +10,8 @@ from exactly the state it saved: no evaluation point is lost or repeated.
 from __future__ import annotations
 
 import math
-import os
 import random
 import time
-import traceback
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -27,6 +25,7 @@ from algorithms.common.replay import Replay
 from harness import store
 from harness.config import ResolvedConfig
 from tasks import TASKS, make_env
+from tasks.rng import numpy_random_state, plain_random_state
 
 
 class NonFiniteLoss(RuntimeError):
@@ -68,9 +67,10 @@ def resolve_device(name: str) -> torch.device:
 
 
 def _rng_state() -> dict:
+    """Every global RNG, as plain python values and CPU tensors."""
     state = {
         "python": random.getstate(),
-        "numpy": np.random.get_state(),
+        "numpy": plain_random_state(np.random.get_state()),
         "torch": torch.get_rng_state(),
     }
     if torch.cuda.is_available():
@@ -80,7 +80,7 @@ def _rng_state() -> dict:
 
 def _set_rng_state(state: dict) -> None:
     random.setstate(state["python"])
-    np.random.set_state(state["numpy"])
+    np.random.set_state(numpy_random_state(state["numpy"]))
     torch.set_rng_state(state["torch"])
     if "cuda" in state and torch.cuda.is_available():
         torch.cuda.set_rng_state_all(state["cuda"])
@@ -98,25 +98,22 @@ def train(
     make_agent_fn: Callable = default_agent_factory,
 ) -> str:
     """Trains (or resumes, or skips) one run into `path`; returns its final state."""
-    path = Path(path)
+    folder = store.RunFolder(path)
     config = cfg.to_dict()
-    store.check_compatible(path, config)
-    with store.RunLock(path):
-        status = store.read_json(path / "status.json") or {}
-        if status.get("state") == "done":
+    store.check_compatible(folder.path, config)
+    with folder.lock():
+        if folder.is_done():
             return "done"
+        folder.check_resumable()
         dev = resolve_device(device)
         if threads > 0:
             torch.set_num_threads(threads)
-        if not (path / "config.json").exists():
-            store.write_json(path / "config.json", config | store.provenance(str(dev)))
-        run = _Run(cfg, path, dev, tensorboard, progress, make_env_fn, make_agent_fn)
+        if folder.config() is None:
+            folder.write_config(config | store.provenance(str(dev)))
+        # An error propagates to the executor, which records it (RunFolder.mark_failed).
+        run = _Run(cfg, folder, dev, tensorboard, progress, make_env_fn, make_agent_fn)
         try:
             run.loop()
-        except Exception as err:  # the run fails; the error and its step go to status.json
-            run.write_status("failed", error=f"{type(err).__name__}: {err}")
-            (path / "error.log").write_text(traceback.format_exc())
-            raise
         finally:
             run.close()
         return "done"
@@ -124,9 +121,9 @@ def train(
 
 class _Run:
     def __init__(
-        self, cfg, path, device, tensorboard, progress, make_env_fn, make_agent_fn
+        self, cfg, folder, device, tensorboard, progress, make_env_fn, make_agent_fn
     ) -> None:
-        self.cfg, self.path, self.device = cfg, path, device
+        self.cfg, self.folder, self.device = cfg, folder, device
         spec = TASKS[cfg.task]
         self.steps_per_episode = spec.episode_frames // cfg.action_repeat
         self.total = cfg.train.frames
@@ -155,7 +152,11 @@ class _Run:
         if tensorboard:
             from torch.utils.tensorboard import SummaryWriter
 
-            self.writer = SummaryWriter(str(path / "tensorboard"), purge_step=self.counters.frame)
+            # Events after the checkpoint's frame belong to a future that is replayed; the
+            # evaluation at that frame was logged before the checkpoint and stays.
+            self.writer = SummaryWriter(
+                str(self.folder.tensorboard_dir), purge_step=self.counters.frame + 1
+            )
         self.bar = tqdm(
             total=self.total,
             initial=self.counters.frame,
@@ -167,12 +168,11 @@ class _Run:
 
     # -- checkpoints
     def _restore(self) -> None:
-        ckpt_path = self.path / "checkpoint.pt"
-        if not ckpt_path.exists():
-            for name in ("eval.csv", "train.csv"):
-                (self.path / name).unlink(missing_ok=True)
-            return
-        ckpt = torch.load(ckpt_path, map_location=self.device, weights_only=False)
+        if not self.folder.has_checkpoint():
+            return  # train() has refused to start over curves without a checkpoint
+        # On the CPU: the replay and the RNG states are restored from CPU tensors, and the
+        # agent copies its own tensors to its device.
+        ckpt = self.folder.load_checkpoint(map_location="cpu")
         self.agent.load_state_dict(ckpt["agent"])
         self.replay.load_state_dict(ckpt["replay"])
         self.env.set_rng_state(ckpt["env_rng"])
@@ -180,47 +180,41 @@ class _Run:
         _set_rng_state(ckpt["rng"])
         self.counters = Counters(**ckpt["counters"])
         # Rows written after the checkpoint belong to a future that is being replayed.
-        store.atomic_write(
-            self.path / "eval.csv", store.csv_text(store.EVAL_COLUMNS, self.counters.eval_rows)
-        )
-        train_csv = self.path / "train.csv"
-        if train_csv.exists():
-            lines = train_csv.read_text().splitlines(keepends=True)
-            store.atomic_write(train_csv, "".join(lines[: 1 + self.counters.train_rows]))
+        self.folder.write_eval(self.counters.eval_rows)
+        self.folder.keep_train_rows(self.counters.train_rows)
 
     def _checkpoint(self) -> None:
         c = self.counters
+        # A return sums the task's rewards, numpy scalars; the checkpoint keeps python numbers.
+        eval_rows = [
+            {k: v.item() if isinstance(v, np.generic) else v for k, v in row.items()}
+            for row in c.eval_rows
+        ]
         ckpt = {
             "agent": self.agent.state_dict(),
             "replay": self.replay.state_dict(),
             "env_rng": self.env.get_rng_state(),
             "action_rng": self.action_rng.bit_generator.state,
             "rng": _rng_state(),
-            "counters": vars(c),
+            "counters": vars(c) | {"eval_rows": eval_rows},
         }
-        tmp = self.path / ".checkpoint.pt.tmp"
-        torch.save(ckpt, tmp)
-        with open(tmp, "rb") as f:
-            os.fsync(f.fileno())
-        tmp.replace(self.path / "checkpoint.pt")
+        self.folder.save_checkpoint(ckpt)
         # eval.csv follows the checkpoint: a kill between the two is repaired on resume.
-        store.atomic_write(self.path / "eval.csv", store.csv_text(store.EVAL_COLUMNS, c.eval_rows))
+        self.folder.write_eval(c.eval_rows)
 
-    def write_status(self, state: str, error: str | None = None) -> None:
+    def write_status(self, state: str) -> None:
         c = self.counters
         last = c.eval_rows[-1]["frame"] if c.eval_rows else None
         returns = [r["return"] for r in c.eval_rows if r["frame"] == last]
-        store.write_json(
-            self.path / "status.json",
+        self.folder.write_status(
             {
                 "state": state,
-                "error": error,
+                "error": None,
                 "frames_done": c.frame,
                 "frames_total": self.total,
                 "step": c.step,
                 "last_eval_frame": last,
                 "last_eval_return": float(np.mean(returns)) if returns else None,
-                "updated": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
             },
         )
 
@@ -287,11 +281,7 @@ class _Run:
                     self.writer.add_scalar(f"train/{key}", value, c.frame)
 
     def _append_train_row(self, row: dict) -> None:
-        path = self.path / "train.csv"
-        new = not path.exists() or path.stat().st_size == 0
-        with open(path, "a") as f:
-            text = store.csv_text(self.train_columns, [row])
-            f.write(text if new else text.split("\n", 1)[1])
+        self.folder.append_train(self.train_columns, row)
         self.counters.train_rows += 1
 
     def _last_eval_text(self) -> str:

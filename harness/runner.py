@@ -5,26 +5,20 @@ Every run is resolved and every folder checked before anything starts. A sweep p
 `variant = "k=v[,k2=v2]"` (sorted keys) and live in `DIR/<algo>@<variant>/...`. A point whose
 resolved config equals the plain one (e.g. T=10 when 10 is the default) is the plain run: it
 gets no label and shares the plain folder, so a study never trains the same config twice.
-The parallel executors are in harness/executors.py (local) and harness/slurm.py.
+Training the runs is the executors' part (harness/executors/).
 """
 
 from __future__ import annotations
 
 import contextlib
 import dataclasses
-import fcntl
 import itertools
-import sys
-import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 from harness import store
 from harness.config import ResolvedConfig, check_names, check_tasks, resolve
 from harness.errors import UserError
-
-MANIFEST = Path(".harness") / "runs.json"
-"""Every run ever expanded into a results folder, for `harness status` (pending runs)."""
 
 
 @dataclass(frozen=True)
@@ -161,12 +155,15 @@ def expand(
     sweep: dict[str, list[str]] | None = None,
     study: str | None = None,
     extend: bool = False,
+    restart: bool = False,
 ) -> list[Run]:
     """Every (algorithm, task, point, seed) run, resolved and checked before any of them starts.
 
     With `study`, its grid, restricted to `algos` and `tasks`/`suites` where those are given;
     `seeds` (when given) replaces the study's seed count. With `extend`, a stored run whose
-    config differs only by a smaller `train.frames` passes the check (see `extend_budgets`)."""
+    config differs only by a smaller `train.frames` passes the check (see `extend_budgets`).
+    A run with curves but no checkpoint stops the command unless `restart` (then
+    `restart_runs` moves its files aside)."""
     overrides = dict(overrides or {})
     sweep = dict(sweep or {})
     if study:
@@ -219,6 +216,8 @@ def expand(
                     if path in runs:
                         continue
                     store.check_compatible(path, cfg.to_dict(), extend)
+                    if not restart:
+                        store.RunFolder(path).check_resumable(cfg.train.frames)
                     runs[path] = Run(cfg, path)
     return list(runs.values())
 
@@ -247,15 +246,15 @@ def extend_budgets(runs: list[Run]) -> list[Run]:
     return todo
 
 
-# -- run states and the sweep manifest
+# -- what a command finds in its results folder
 
 
 def run_state(run: Run) -> str:
     """done | resume (a checkpoint to continue from) | new."""
-    status = store.read_json(run.path / "status.json") or {}
-    if status.get("state") == "done":
+    folder = store.RunFolder(run.path)
+    if folder.is_done():
         return "done"
-    return "resume" if (run.path / "checkpoint.pt").exists() else "new"
+    return "resume" if folder.has_checkpoint() else "new"
 
 
 def describe(runs: list[Run]) -> str:
@@ -267,82 +266,39 @@ def describe(runs: list[Run]) -> str:
 _STATE_WORDS = (("done", "done (skipped)"), ("resume", "to resume"), ("new", "new"))
 
 
-def update_manifest(out: Path, runs: list[Run], extra: dict[str, dict] | None = None) -> None:
-    """Merges `runs` (and, per run path, extra fields such as a Slurm job id) into
-    DIR/.harness/runs.json, under a lock, written atomically."""
-    path = Path(out) / MANIFEST
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with open(path.parent / "runs.lock", "w") as lock:
-        fcntl.flock(lock, fcntl.LOCK_EX)
-        manifest = store.read_json(path) or {}
-        for run in runs:
-            key = str(Path(run.path).resolve().relative_to(Path(out).resolve()))
-            entry = manifest.get(key, {})
-            entry |= {
+def restart_runs(runs: list[Run]) -> list[Run]:
+    """`--restart`: moves aside the files of each run whose curves have no checkpoint to
+    resume from (`RunFolder.move_aside`), so that it trains from frame 0; returns those runs.
+    Every such run is locked first, so a run trained elsewhere stops the command before
+    anything moves."""
+    todo = [r for r in runs if store.RunFolder(r.path).needs_restart(r.config.train.frames)]
+    with contextlib.ExitStack() as held:
+        for run in todo:
+            try:
+                held.enter_context(store.RunLock(run.path))
+            except store.RunBusy:
+                raise UserError(
+                    f"--restart: {run.path} is being trained by another process"
+                ) from None
+        for run in todo:
+            aside = store.RunFolder(run.path).move_aside()
+            print(f"--restart: moved the earlier files of {run.path} to {aside}", flush=True)
+    return todo
+
+
+def record_expansion(out: Path, runs: list[Run]) -> None:
+    """Adds `runs` to the results folder's manifest, so that `harness status` lists the ones
+    that have not started."""
+    store.update_manifest(
+        out,
+        {
+            run.path: {
                 "algo": run.config.algo,
                 "task": run.config.task,
                 "seed": run.config.seed,
                 "variant": run.config.variant,
                 "frames_total": run.config.train.frames,
             }
-            entry |= (extra or {}).get(str(run.path), {})
-            manifest[key] = entry
-        store.write_json(path, manifest)
-
-
-# -- running one run and the inline executor
-
-
-@dataclass
-class Counts:
-    done: int = 0
-    failed: int = 0
-    busy: int = 0
-    failures: list[tuple[Path, str, str | None]] = field(default_factory=list)
-    """(run folder, error, log path) per failed run."""
-    peak: int = 0
-    """The most runs that were training at once (local executor)."""
-
-    def add(self, outcome: str, run: Run, error: str | None = None, log=None) -> None:
-        if outcome == "done":
-            self.done += 1
-        elif outcome == "busy":
-            self.busy += 1
-        else:
-            self.failed += 1
-            self.failures.append((run.path, error or "unknown error", str(log) if log else None))
-
-
-def run_inline(runs: list[Run], **train_kwargs) -> Counts:
-    """Runs one after another in this process; a failed run does not stop the others."""
-    from harness.worker import run_one
-
-    counts = Counts()
-    for i, run in enumerate(runs, 1):
-        if run_state(run) == "done":
-            counts.add("done", run)
-            continue
-        print(f"[{i}/{len(runs)}] {run.label}", file=sys.stderr, flush=True)
-        outcome, error = run_one(run, executor="inline", log=None, **train_kwargs)
-        if outcome == "busy":
-            print(f"skipped: {run.path} is being trained by another process", file=sys.stderr)
-        elif outcome == "failed":
-            print(f"failed: {run.path}: {error}", file=sys.stderr)
-        counts.add(outcome, run, error, _log_of(run.path))
-    return counts
-
-
-def _log_of(path: Path) -> Path | None:
-    status = store.read_json(Path(path) / "status.json") or {}
-    if status.get("log"):
-        return Path(status["log"])
-    return Path(path) / "error.log" if (Path(path) / "error.log").exists() else None
-
-
-def summary_line(counts: Counts, total: int, extra: str = "") -> str:
-    busy = f", {counts.busy} skipped (in use by another process)" if counts.busy else ""
-    return f"{counts.done} of {total} runs done, {counts.failed} failed{busy}{extra}"
-
-
-def now() -> str:
-    return time.strftime("%Y-%m-%dT%H:%M:%S%z")
+            for run in runs
+        },
+    )

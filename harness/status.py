@@ -1,126 +1,47 @@
 """`harness status DIR [--watch [SECONDS]]`: one line per run and a summary.
 
-Reads every run folder under DIR (`config.json`, `status.json`, `job.json`) and the sweep
-manifest `DIR/.harness/runs.json`, which also names the runs that have not started yet.
-States: done, running, queued (submitted to Slurm, not started), pending (expanded, not
-started), stopped (said running, but its process is gone: rerun to resume), failed.
+Every run is read through `store.records` (the run folders and the sweep manifest, which also
+names the runs that have not started), so this command, the executors and the aggregation
+agree on each folder's state (the states are listed in harness/store/folder.py). When some run
+was submitted to Slurm and Slurm's commands are here, the queue is asked which jobs it still
+knows: a run whose job it no longer knows, and that neither finished nor failed, is `lost`.
 """
 
 from __future__ import annotations
 
 import os
-import socket
+import shutil
 import sys
 import time
-from dataclasses import dataclass
 from pathlib import Path
 
 from harness import store
 from harness.errors import UserError
-from harness.runner import MANIFEST, now
-
-STATES = ("done", "running", "queued", "pending", "stopped", "failed")
-FILES = ("config.json", "status.json", "job.json")
 
 
-@dataclass
-class RunStatus:
-    path: Path
-    algo: str
-    variant: str
-    task: str
-    seed: int | None
-    state: str
-    frames_done: int | None
-    frames_total: int | None
-    last_return: float | None
-    log: str | None
-    error: str | None
+def _slurm_jobs(root: Path) -> set[str] | None:
+    """The job ids Slurm still knows, when a run of `root` went to Slurm; else None."""
+    slurm_runs = [
+        f for f in store.find_runs(root) if (f.job().get("executor") or "") == "slurm"
+    ] or [e for e in store.read_manifest(root).values() if e.get("executor") == "slurm"]
+    if not slurm_runs or shutil.which("squeue") is None:
+        return None
+    from harness.executors.slurm import active_jobs
+
+    try:
+        return set(active_jobs())
+    except (RuntimeError, OSError):
+        return None
 
 
-def collect(root: Path) -> list[RunStatus]:
+def collect(root: Path) -> list[store.RunRecord]:
     root = Path(root)
     if not root.is_dir():
         raise UserError(f"{root}: no such folder")
-    manifest = store.read_json(root / MANIFEST) or {}
-    folders = {
-        p.parent
-        for name in FILES
-        for p in root.glob(f"**/seed_*/{name}")
-        if not {".submitit", ".harness"} & set(p.relative_to(root).parts)
-    }
-    folders |= {root / key for key in manifest}
-    runs = [_one(folder, manifest.get(_key(folder, root), {})) for folder in folders]
+    runs = store.records(root, _slurm_jobs(root))
     return sorted(
         runs, key=lambda r: (r.algo, r.variant, r.task, r.seed if r.seed is not None else -1)
     )
-
-
-def _key(folder: Path, root: Path) -> str:
-    return str(folder.relative_to(root))
-
-
-def _one(folder: Path, entry: dict) -> RunStatus:
-    config = store.read_json(folder / "config.json") or {}
-    status = store.read_json(folder / "status.json") or {}
-    job = store.read_json(folder / "job.json") or {}
-    algo, variant, task, seed = _identity(folder, config, entry)
-    state = status.get("state")
-    attempts = job.get("attempts") or []
-    if state is None:
-        if attempts and "end" not in attempts[-1]:
-            state = "running"
-        else:
-            state = "queued" if entry.get("job_id") else "pending"
-    if state == "running" and attempts and _gone(attempts[-1]):
-        state = "stopped"
-    log = status.get("log") or job.get("log") or entry.get("log")
-    if not log and (folder / "error.log").exists():
-        log = str(folder / "error.log")
-    return RunStatus(
-        path=folder,
-        algo=algo,
-        variant=variant,
-        task=task,
-        seed=seed,
-        state=state,
-        frames_done=status.get("frames_done"),
-        frames_total=status.get("frames_total")
-        or (config.get("train") or {}).get("frames")
-        or entry.get("frames_total"),
-        last_return=status.get("last_eval_return"),
-        log=log,
-        error=status.get("error") if state == "failed" else None,
-    )
-
-
-def _identity(folder: Path, config: dict, entry: dict) -> tuple[str, str, str, int | None]:
-    source = config if config.get("algo") else entry
-    if source.get("algo"):
-        return source["algo"], source.get("variant") or "", source["task"], source.get("seed")
-    # Only a folder: DIR/<algo>[@<variant>]/<suite>/<task>/seed_<k>
-    algo, _, variant = folder.parent.parent.parent.name.partition("@")
-    task = f"{folder.parent.parent.name}/{folder.parent.name}"
-    try:
-        seed = int(folder.name.removeprefix("seed_"))
-    except ValueError:
-        seed = None
-    return algo, variant, task, seed
-
-
-def _gone(attempt: dict) -> bool:
-    """The attempt ended without finishing, or its process on this host no longer exists."""
-    if "end" in attempt:
-        return attempt.get("outcome") != "done"
-    if attempt.get("host") != socket.gethostname() or not attempt.get("pid"):
-        return False
-    try:
-        os.kill(int(attempt["pid"]), 0)
-    except ProcessLookupError:
-        return True
-    except PermissionError:
-        return False
-    return False
 
 
 def _shown(path: str | None) -> str:
@@ -132,7 +53,7 @@ def _shown(path: str | None) -> str:
         return path
 
 
-def render(runs: list[RunStatus], root: Path) -> str:
+def render(runs: list[store.RunRecord], root: Path) -> str:
     if not runs:
         return f"no runs under {root}"
     header = ("algorithm", "task", "seed", "state", "frames", "return", "log")
@@ -147,15 +68,15 @@ def render(runs: list[RunStatus], root: Path) -> str:
     lines = ["  ".join(c.ljust(w) for c, w in zip(row, widths)) + "  " + row[-1] for row in rows]
     lines = [line.rstrip() for line in lines]
     for r in runs:
-        if r.state == "failed":
-            lines.append(f"failed: {_shown(str(r.path))}: {r.error or 'no error recorded'}")
+        if r.state in ("failed", "lost", "broken"):
+            lines.append(f"{r.state}: {_shown(str(r.path))}: {r.error or 'no error recorded'}")
     lines.append(summary(runs))
     return "\n".join(lines)
 
 
-def summary(runs: list[RunStatus]) -> str:
+def summary(runs: list[store.RunRecord]) -> str:
     states = [r.state for r in runs]
-    parts = [f"{states.count(s)} {s}" for s in STATES if states.count(s)]
+    parts = [f"{states.count(s)} {s}" for s in store.STATES if states.count(s)]
     return f"{len(runs)} runs: " + ", ".join(parts)
 
 
@@ -165,14 +86,15 @@ def show(root: Path, watch: float | None) -> int:
         return 0
     if watch <= 0:
         raise UserError(f"--watch {watch:g}: the refresh interval must be > 0 seconds")
+    ended = ", ".join(store.ENDED)
     try:
         while True:
             runs = collect(root)
             if sys.stdout.isatty():
                 print("\033[H\033[2J", end="")
-            print(f"{now()}  refreshing every {watch:g} s until every run is done or failed")
+            print(f"{store.now()}  refreshing every {watch:g} s until every run is {ended}")
             print(render(runs, root), flush=True)
-            if runs and all(r.state in ("done", "failed") for r in runs):
+            if runs and all(r.state in store.ENDED for r in runs):
                 return 0
             time.sleep(watch)
     except KeyboardInterrupt:

@@ -6,7 +6,7 @@ import math
 import pytest
 
 from harness.aggregate.results import load_results
-from harness.aggregate.synthetic import write_run
+from synthetic import write_run
 from harness.errors import UserError
 
 GRID = {0: [1.0, 3.0], 10: [5.0, 7.0], 20: [9.0, 11.0], 30: [13.0, 15.0]}
@@ -67,22 +67,24 @@ def test_failed_run_is_kept_apart_with_its_error(tmp_path):
     assert any("failed runs are left out" in line for line in results.summary_lines())
 
 
-def test_missing_status_means_unknown_state(tmp_path):
+def test_a_run_without_status_but_with_curves_is_stopped(tmp_path):
     write_run(tmp_path, "drq", "dmc/cheetah-run", 0, GRID, state=None)
     results = load_results(tmp_path)
-    assert results.runs[0].state == "unknown" and kinds(results) == ["unknown state"]
+    assert results.runs[0].state == "stopped" and kinds(results) == ["stopped"]
     assert len(results.usable) == 1
 
 
 def test_folders_without_a_usable_config_are_reported(tmp_path):
     write_run(tmp_path, "drq", "dmc/cheetah-run", 0, GRID)
-    (tmp_path / "drq/dmc/cheetah-run/seed_1").mkdir()
+    (tmp_path / "drq/dmc/cheetah-run/seed_1").mkdir()  # an empty folder is no run at all
     bad = tmp_path / "drq/dmc/cheetah-run/seed_2"
     bad.mkdir()
     (bad / "config.json").write_text("{not json")
     results = load_results(tmp_path)
     assert len(results.runs) == 1
-    assert sorted(kinds(results)) == ["missing", "unreadable"]
+    assert [(p.kind, p.where) for p in results.problems] == [
+        ("broken", "drq/dmc/cheetah-run/seed_2")
+    ]
 
 
 def test_duplicate_runs_are_counted_once(tmp_path):

@@ -8,9 +8,9 @@ from pathlib import Path
 
 import pytest
 
-from harness import slurm
+from harness.executors import slurm
 from harness.errors import UserError
-from harness.runner import MANIFEST
+from harness.store import MANIFEST
 from harness.status import collect, render
 
 
@@ -120,7 +120,7 @@ def test_render_one_line_per_run_and_a_summary(sweep):
     assert lines[4].split()[:6] == ["rad", "dmc/walker-walk", "0", "pending", "0/500000", "-"]
     assert lines[5].split()[0] == "smuco@seq_len=5" and lines[5].endswith("7_3_0_log.out")
     assert lines[-2].startswith("failed: ") and lines[-2].endswith("NonFiniteLoss: q=nan")
-    assert lines[-1] == "6 runs: 1 done, 1 running, 1 queued, 1 pending, 1 stopped, 1 failed"
+    assert lines[-1] == "6 runs: 1 done, 1 running, 1 stopped, 1 queued, 1 pending, 1 failed"
 
 
 def test_status_cli(cli, sweep, tmp_path):
@@ -175,7 +175,8 @@ def test_slurm_executor_without_slurm_is_one_clear_error(monkeypatch, tmp_path):
 
 
 def test_a_slurm_job_that_vanished_marks_its_run_failed(monkeypatch, tmp_path, capsys):
-    from harness.runner import Counts, expand
+    from harness.executors.common import Counts
+    from harness.runner import expand
 
     (run,) = expand(["drq"], ["dmc/cartpole-swingup"], None, 1, "debug", tmp_path)
     write(run.path / "status.json", status("running", 1000))  # then the job was cancelled

@@ -1,22 +1,9 @@
-"""The results store: one folder per run, every file written atomically.
-
-DIR/<algo>/<suite>/<task>/seed_<k>/
-    config.json      the full resolved config, package versions, git commit, device
-    eval.csv         one row per evaluation episode: frame, episode, return, length
-    train.csv        one row per training episode: losses averaged over it, frames/s
-    status.json      running | done | failed, with the error and where it happened
-    checkpoint.pt    agent, optimizers, replay, every RNG and the loop's counters
-    run.lock         held while a process trains this run
-"""
+"""A run's identity: what config.json records beside the config, and when a stored run is
+the run a command asks for (or that run with a smaller budget, which `--extend` raises)."""
 
 from __future__ import annotations
 
-import csv
 import datetime as dt
-import fcntl
-import io
-import json
-import os
 import platform
 import subprocess
 import sys
@@ -24,50 +11,10 @@ from importlib import metadata
 from pathlib import Path
 
 from harness.errors import UserError
+from harness.store.files import read_json, write_json
 
-EVAL_COLUMNS = ("frame", "episode", "return", "length")
-TRAIN_COLUMNS = ("frame", "step", "episode", "episode_return", "fps")
 IDENTITY_KEYS = ("algo", "task", "seed", "preset", "train", "agent")
 _PACKAGES = ("torch", "numpy", "mujoco", "dm_control", "gymnasium", "smuco-bench")
-
-
-def run_dir(root: Path, algo: str, task: str, seed: int, variant: str = "") -> Path:
-    suite, name = task.split("/", 1)
-    algo_folder = f"{algo}@{variant}" if variant else algo
-    return Path(root) / algo_folder / suite / name / f"seed_{seed}"
-
-
-def atomic_write(path: Path, data: str | bytes) -> None:
-    """Writes to a temporary file beside `path`, syncs it, then renames it over `path`."""
-    path = Path(path)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    mode = "wb" if isinstance(data, bytes) else "w"
-    with open(tmp, mode) as f:
-        f.write(data)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
-
-
-def write_json(path: Path, obj: dict) -> None:
-    atomic_write(path, json.dumps(obj, indent=2, sort_keys=False) + "\n")
-
-
-def read_json(path: Path) -> dict | None:
-    try:
-        return json.loads(Path(path).read_text())
-    except (FileNotFoundError, json.JSONDecodeError):
-        return None
-
-
-def csv_text(columns: tuple[str, ...] | list[str], rows: list[dict]) -> str:
-    buf = io.StringIO()
-    writer = csv.DictWriter(
-        buf, fieldnames=list(columns), extrasaction="ignore", lineterminator="\n"
-    )
-    writer.writeheader()
-    writer.writerows(rows)
-    return buf.getvalue()
 
 
 def provenance(device: str) -> dict:
@@ -88,7 +35,7 @@ def provenance(device: str) -> dict:
 
 
 def _git_commit() -> str | None:
-    repo = Path(__file__).resolve().parent.parent
+    repo = Path(__file__).resolve().parents[2]
     try:
         out = subprocess.run(
             ["git", "-C", str(repo), "rev-parse", "HEAD"], capture_output=True, text=True, timeout=5
@@ -175,7 +122,9 @@ def extend_budget(path: Path, config: dict) -> int | None:
     Nothing else depends on the budget (no schedule, the replay's capacity is its own key), so
     the extended run continues from its last checkpoint exactly as a run started with the
     larger budget would: its evaluation rows up to the old budget are kept as they are. Each
-    extension is recorded in config.json under `extensions`, with the code that made it."""
+    extension is recorded in config.json under `extensions`, with the code that made it.
+    config.json is the only file written: a run is done only once its status reaches the
+    budget config.json holds (`RunFolder.is_done`), so there is no second write to lose."""
     path = Path(path)
     saved = read_json(path / "config.json")
     budgets = _budgets(saved, config, config_differences(saved, config)) if saved else None
@@ -188,41 +137,4 @@ def extend_budget(path: Path, config: dict) -> int | None:
     saved["train"]["frames"] = new
     saved.setdefault("extensions", []).append(record)
     write_json(path / "config.json", saved)
-    status = read_json(path / "status.json")
-    if status is not None:
-        if status.get("state") == "done":
-            status["state"] = "running"  # resumable: `harness status` shows it as stopped
-        status["frames_total"] = new
-        write_json(path / "status.json", status)
     return old
-
-
-class RunBusy(UserError):
-    """Another process holds the run's lock."""
-
-
-class RunLock:
-    """An exclusive, non-blocking lock on a run folder, released when the process ends."""
-
-    def __init__(self, path: Path) -> None:
-        self.path = Path(path) / "run.lock"
-        self._fd: int | None = None
-
-    def __enter__(self) -> RunLock:
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            os.close(fd)
-            raise RunBusy(f"{self.path.parent} is being trained by another process") from None
-        os.ftruncate(fd, 0)
-        os.write(fd, f"{os.getpid()}\n".encode())
-        self._fd = fd
-        return self
-
-    def __exit__(self, *exc) -> None:
-        if self._fd is not None:
-            fcntl.flock(self._fd, fcntl.LOCK_UN)
-            os.close(self._fd)
-            self._fd = None

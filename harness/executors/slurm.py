@@ -34,8 +34,9 @@ from submitit.core.utils import JobPaths, pickle_load
 
 from harness import store
 from harness.errors import UserError
-from harness.runner import MANIFEST, Counts, Run, now, run_state, update_manifest
-from harness.worker import mark_failed, run_one
+from harness.executors.common import Counts, run_spec
+from harness.runner import Run
+from harness.store import now
 
 SETTINGS: dict[str, tuple[type, object, str]] = {
     "partition": (str, None, "partition (queue) to submit to; the cluster's default if unset"),
@@ -137,13 +138,13 @@ class SlurmRun(submitit.helpers.Checkpointable):
         restart = int(os.environ.get("SLURM_RESTART_COUNT", "0"))
         log = env.paths.stdout
         print(f"=== {now()}: {spec['path']} (job {env.job_id}, restart {restart})", flush=True)
-        try:
-            run = Run.from_spec(spec)
-        except Exception as err:
-            mark_failed(Path(spec["path"]), f"{type(err).__name__}: {err}", log)
-            raise
-        outcome, error = run_one(
-            run, executor="slurm", log=log, job_id=env.job_id, restart=restart, **self.train_kwargs
+        outcome, error = run_spec(
+            spec,
+            executor="slurm",
+            log=str(log),
+            job_id=env.job_id,
+            restart=restart,
+            **self.train_kwargs,
         )
         print(f"=== {now()}: {outcome}", flush=True)
         if outcome == "failed":
@@ -198,14 +199,14 @@ def run_slurm(
     except RuntimeError as err:
         raise UserError(f"--executor slurm: {err}") from None
     counts = Counts()
-    manifest = store.read_json(Path(out) / MANIFEST) or {}
+    manifest = store.read_manifest(out)
     todo: list[Run] = []
     waiting: dict[Path, tuple[Run, str, str | None]] = {}
     for run in runs:
-        if run_state(run) == "done":
+        if store.RunFolder(run.path).is_done():
             counts.add("done", run)
             continue
-        entry = manifest.get(str(run.path.resolve().relative_to(Path(out).resolve())), {})
+        entry = store.manifest_entry(out, run.path, manifest)
         if entry.get("job_id") in queued:
             waiting[run.path] = (run, entry["job_id"], entry.get("log"))
         else:
@@ -223,7 +224,7 @@ def run_slurm(
                 "log": str(job.paths.stdout),
                 "submitted": now(),
             }
-        update_manifest(out, todo, extra)
+        store.update_manifest(out, {Path(p): fields for p, fields in extra.items()})
         ids = sorted({job.job_id.split("_")[0] for job in jobs}, key=int)
         print(
             f"submitted {len(todo)} runs to Slurm as job {', '.join(ids)} "
@@ -322,12 +323,13 @@ def _wait(waiting: dict, out: Path, poll: float, counts: Counts) -> None:
 
 def _finish(run: Run, job_id: str, log: str | None, out: Path) -> tuple[str, str | None]:
     """The outcome of a run whose job has left the queue."""
-    status = store.read_json(run.path / "status.json") or {}
-    if status.get("state") == "done":
+    folder = store.RunFolder(run.path)
+    status = folder.status()
+    if folder.is_done():
         return "done", None
     if status.get("state") == "failed":
         return "failed", status.get("error") or "failed"
-    job = store.read_json(run.path / "job.json") or {}
+    job = folder.job()
     mine = [a for a in job.get("attempts", []) if a.get("job_id") == job_id]
     if mine and mine[-1].get("outcome") == "busy":
         return "busy", None
@@ -342,5 +344,5 @@ def _finish(run: Run, job_id: str, log: str | None, out: Path) -> tuple[str, str
             pass
     else:
         error += " (cancelled, out of memory or out of time?)"
-    mark_failed(run.path, error, log)
+    folder.mark_failed(error, log)
     return "failed", error

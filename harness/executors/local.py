@@ -1,6 +1,6 @@
 """The local executor: runs in parallel on this machine, never more than `workers` at once.
 
-Each run is its own process (`python -m harness.worker`, the run spec on stdin) whose stdout
+Each run is its own process (`python -m harness.executors.worker`, the run spec on stdin) whose stdout
 and stderr go to `<run>/run.log`. This is a bounded pool of our own: submitit's local
 executor starts every job at once. A worker that dies (kill -9, out of memory) leaves its
 run marked failed with the signal; the next `harness run` resumes it from its checkpoint.
@@ -19,10 +19,11 @@ from collections import deque
 from pathlib import Path
 
 from harness import store
-from harness.runner import Counts, Run, run_state
-from harness.worker import EXIT_BUSY, EXIT_DONE, mark_failed
+from harness.executors.common import Counts
+from harness.executors.worker import EXIT_BUSY, EXIT_DONE
+from harness.runner import Run
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 POLL_SECONDS = 0.2
 
 
@@ -57,7 +58,7 @@ def run_local(runs: list[Run], workers: int, **train_kwargs) -> Counts:
     counts = Counts()
     queue: deque[Run] = deque()
     for run in runs:
-        if run_state(run) == "done":
+        if store.RunFolder(run.path).is_done():
             counts.add("done", run)
         else:
             queue.append(run)
@@ -100,7 +101,7 @@ def _start(run: Run, env: dict, train_kwargs: dict) -> subprocess.Popen:
     request = {"spec": run.spec(), "options": {"log": str(log.resolve()), "train": train_kwargs}}
     with open(log, "ab") as out:
         proc = subprocess.Popen(
-            [sys.executable, "-m", "harness.worker"],
+            [sys.executable, "-m", "harness.executors.worker"],
             stdin=subprocess.PIPE,
             stdout=out,
             stderr=subprocess.STDOUT,
@@ -117,11 +118,12 @@ def _finish(run: Run, code: int) -> tuple[str, str | None]:
         return "done", None
     if code == EXIT_BUSY:
         return "busy", None
-    status = store.read_json(run.path / "status.json") or {}
+    folder = store.RunFolder(run.path)
+    status = folder.status()
     if status.get("state") == "failed" and status.get("error"):
         return "failed", status["error"]
     error = f"worker {_exit_text(code)}"
-    mark_failed(run.path, error, run.path / "run.log")
+    folder.mark_failed(error, folder.run_log)
     return "failed", error
 
 

@@ -1,0 +1,108 @@
+"""What every executor shares: training one run and recording how it went."""
+
+from __future__ import annotations
+
+import sys
+import traceback
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from harness import store
+from harness.runner import Run
+
+OUTCOMES = ("done", "failed", "busy", "interrupted")
+
+
+@dataclass
+class Counts:
+    """How the runs of one command ended."""
+
+    done: int = 0
+    failed: int = 0
+    busy: int = 0
+    failures: list[tuple[Path, str, str | None]] = field(default_factory=list)
+    """(run folder, error, log path) per failed run."""
+    peak: int = 0
+    """The most runs that were training at once (local executor)."""
+
+    def add(self, outcome: str, run: Run, error: str | None = None, log=None) -> None:
+        if outcome == "done":
+            self.done += 1
+        elif outcome == "busy":
+            self.busy += 1
+        else:
+            self.failed += 1
+            self.failures.append((run.path, error or "unknown error", str(log) if log else None))
+
+
+def summary_line(counts: Counts, total: int, extra: str = "") -> str:
+    busy = f", {counts.busy} skipped (in use by another process)" if counts.busy else ""
+    return f"{counts.done} of {total} runs done, {counts.failed} failed{busy}{extra}"
+
+
+def train_run(
+    run: Run,
+    *,
+    executor: str,
+    log: str | None,
+    job_id: str | None = None,
+    restart: int = 0,
+    **train_kwargs,
+) -> tuple[str, str | None]:
+    """Trains `run`; returns ("done" | "failed" | "busy", the error of a failed run).
+
+    The attempt is recorded in job.json; an exception is recorded as the run's failure
+    (status.json, error.log) and does not escape, so the other runs go on. SystemExit and
+    KeyboardInterrupt (a requeue, Ctrl-C) pass through and leave the run resumable."""
+    from harness.loop import train
+
+    folder = store.RunFolder(run.path)
+    try:
+        with folder.lock():
+            pass
+    except store.RunBusy:
+        return "busy", None
+    folder.path.mkdir(parents=True, exist_ok=True)
+    folder.begin_attempt(executor, log, job_id, restart)
+    outcome, error = "interrupted", None
+    try:
+        train(run.config, folder.path, **train_kwargs)
+        outcome = "done"
+    except store.RunBusy:
+        outcome = "busy"
+    except Exception as err:
+        outcome, error = "failed", f"{type(err).__name__}: {err}"
+        trace = traceback.format_exc()
+        if executor != "inline":  # the traceback goes to the run's log
+            print(trace, file=sys.stderr, flush=True)
+        folder.mark_failed(error, log or folder.error_file, trace)
+    finally:
+        try:
+            folder.end_attempt(outcome, error)
+        except OSError:
+            pass  # a full disk must not hide the run's own outcome
+    return outcome, error
+
+
+def run_spec(
+    spec: dict,
+    *,
+    executor: str,
+    log: str | None,
+    job_id: str | None = None,
+    restart: int = 0,
+    **train_kwargs,
+) -> tuple[str, str | None]:
+    """Rebuilds the run from `spec` (another process's `Run.spec()`) and trains it; a spec
+    that no longer resolves here fails the run with the reason."""
+    try:
+        run = Run.from_spec(spec)
+    except Exception as err:
+        error = f"{type(err).__name__}: {err}"
+        trace = traceback.format_exc()
+        print(trace, file=sys.stderr, flush=True)
+        store.RunFolder(Path(spec["path"])).mark_failed(error, log, trace)
+        return "failed", error
+    return train_run(
+        run, executor=executor, log=log, job_id=job_id, restart=restart, **train_kwargs
+    )
