@@ -9,13 +9,17 @@ makes its DMC views later, at batch time, by random crops).
 
 from __future__ import annotations
 
+import os
 from collections import deque
 
-import gymnasium as gym
-import numpy as np
-from dm_control import suite
+os.environ.setdefault("MUJOCO_GL", "egl")  # before dm_control picks its renderer
 
-from tasks.registry import TaskSpec
+import gymnasium as gym  # noqa: E402
+import numpy as np  # noqa: E402
+from dm_control import mujoco, suite  # noqa: E402
+
+from tasks.rng import numpy_random_state, plain_random_state  # noqa: E402
+from tasks.spec import TaskSpec  # noqa: E402
 
 
 class DMCEnv(gym.Env):
@@ -55,10 +59,11 @@ class DMCEnv(gym.Env):
 
     # -- the random state of the task, saved in checkpoints so resets stay reproducible
     def get_rng_state(self) -> tuple:
-        return self._env.task.random.get_state()
+        """Plain python values (`tasks.rng`), for a checkpoint loaded with weights_only."""
+        return plain_random_state(self._env.task.random.get_state())
 
     def set_rng_state(self, state: tuple) -> None:
-        self._env.task.random.set_state(state)
+        self._env.task.random.set_state(numpy_random_state(state))
 
     def _render(self) -> np.ndarray:
         size = self.render_size
@@ -70,6 +75,12 @@ class DMCEnv(gym.Env):
 
     def _observation(self) -> np.ndarray:
         return np.concatenate(list(self._frames), axis=1)
+
+    @property
+    def physics(self) -> mujoco.Physics:
+        """The task's dm_control physics, for reading the true state (`physics.data.qpos`,
+        `qvel`) or rendering other views; stepping or resetting it is the environment's."""
+        return self._env.physics
 
     @property
     def last_frame(self) -> np.ndarray:

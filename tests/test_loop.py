@@ -9,6 +9,7 @@ import pytest
 
 from harness.config import resolve
 from harness.loop import NonFiniteLoss, train
+from tasks.rng import numpy_random_state, plain_random_state
 
 
 class FakeEnv:
@@ -23,10 +24,10 @@ class FakeEnv:
         self.t = 0
 
     def get_rng_state(self):
-        return self.rng.get_state()
+        return plain_random_state(self.rng.get_state())
 
     def set_rng_state(self, state):
-        self.rng.set_state(state)
+        self.rng.set_state(numpy_random_state(state))
 
     @property
     def last_frame(self):
@@ -93,6 +94,22 @@ def run(cfg, path, agent):
     )
 
 
+def run_as_executor(cfg, path, agent):
+    """Trains through the executors' shared function, which records a failure."""
+    from harness.executors.common import train_run
+    from harness.runner import Run
+
+    return train_run(
+        Run(cfg, path),
+        executor="inline",
+        log=None,
+        device="cpu",
+        progress=False,
+        make_env_fn=FakeEnv,
+        make_agent_fn=lambda *a: agent,
+    )
+
+
 def rows(path):
     with open(path) as f:
         return list(csv.DictReader(f))
@@ -135,8 +152,7 @@ def test_resume_after_a_crash_repeats_and_loses_nothing(tmp_path):
     crashed = tmp_path / "crashed"
     with pytest.raises(RuntimeError, match="simulated crash"):
         run(config(), crashed, FakeAgent(fail_at=300))  # in the third episode
-    status = json.loads((crashed / "status.json").read_text())
-    assert status["state"] == "failed" and "simulated crash" in status["error"]
+    assert json.loads((crashed / "status.json").read_text())["state"] == "running"
     assert [int(r["frame"]) for r in rows(crashed / "eval.csv")] == [0, 0, 1000, 1000, 2000, 2000]
     resumed = FakeAgent()
     run(config(), crashed, resumed)
@@ -149,10 +165,13 @@ def test_resume_after_a_crash_repeats_and_loses_nothing(tmp_path):
 
 def test_non_finite_loss_fails_the_run_with_its_step(tmp_path):
     with pytest.raises(NonFiniteLoss):
-        run(config(), tmp_path, FakeAgent(nan_at=222))
-    status = json.loads((tmp_path / "status.json").read_text())
-    assert status["state"] == "failed"
+        run(config(), tmp_path / "direct", FakeAgent(nan_at=222))
+    outcome, error = run_as_executor(config(), tmp_path / "run", FakeAgent(nan_at=222))
+    assert outcome == "failed" and error.startswith("NonFiniteLoss")
+    status = json.loads((tmp_path / "run" / "status.json").read_text())
+    assert status["state"] == "failed" and status["frames_done"] == 1000
     assert "loss=nan at step 222" in status["error"]
+    assert "NonFiniteLoss" in (tmp_path / "run" / "error.log").read_text()
 
 
 def test_tensorboard_logs_on_request(tmp_path):

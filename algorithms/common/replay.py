@@ -10,6 +10,7 @@ and 1 after a time-limit end, so time-limit ends bootstrap and terminations do n
 from __future__ import annotations
 
 import numpy as np
+import torch
 
 
 class _Episode:
@@ -165,23 +166,27 @@ class Replay:
 
     # -- checkpoints
     def state_dict(self) -> dict:
+        """Tensors and plain python values only, so that a checkpoint loads with
+        weights_only; the tensors share memory with the stored arrays (no copy)."""
         return {
             "episodes": [
                 {
-                    "frames": ep.frames[: ep.length + 1],
-                    "action": ep.action[: ep.length],
-                    "reward": ep.reward[: ep.length],
-                    "discount": ep.discount[: ep.length],
+                    "frames": torch.from_numpy(ep.frames[: ep.length + 1]),
+                    "action": torch.from_numpy(ep.action[: ep.length]),
+                    "reward": torch.from_numpy(ep.reward[: ep.length]),
+                    "discount": torch.from_numpy(ep.discount[: ep.length]),
                 }
                 for ep in self.episodes
             ],
             "open": self._open,
-            "rng": self.rng.bit_generator.state,
+            "rng": self.rng.bit_generator.state,  # PCG64: a dict of python ints
         }
 
     def load_state_dict(self, state: dict) -> None:
+        """The inverse of `state_dict`; the tensors must be on the CPU."""
         self.episodes = []
-        for i, saved in enumerate(state["episodes"]):
+        for i, tensors in enumerate(state["episodes"]):
+            saved = {key: t.numpy() for key, t in tensors.items()}
             ep = _Episode(saved["frames"][0], self.max_episode_steps, self.action_dim)
             n = len(saved["action"])
             ep.frames[: n + 1] = saved["frames"]
