@@ -32,6 +32,7 @@ from __future__ import annotations
 import datetime as dt
 import fcntl
 import os
+import re
 import socket
 import time
 from collections.abc import Iterable
@@ -288,10 +289,11 @@ class RunFolder:
         try:
             return torch.load(self.checkpoint_file, map_location=map_location, weights_only=True)
         except pickle.UnpicklingError as err:
-            first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
+            blocked = re.search(r"GLOBAL (\S+)", str(err))
+            what = f" ({blocked.group(1)})" if blocked else ""
             raise UserError(
-                f"{self.checkpoint_file}: holds objects other than tensors and plain values, "
-                f"which are not loaded ({first})"
+                f"{self.checkpoint_file}: holds an object other than tensors and plain "
+                f"values{what}; it is not loaded, since unpickling it could run code"
             ) from None
 
     def begin_attempt(
