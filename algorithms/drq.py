@@ -167,6 +167,12 @@ class DrQAgent:
         action, _, mean = self.nets.actor.sample(h)
         return (action if sample else mean)[0].cpu().numpy()
 
+    @torch.no_grad()
+    def features(self, obs: np.ndarray) -> torch.Tensor:
+        """The critic's encoder output (conv trunk, critic head: (B, feature_dim)) on the
+        unshifted observation the agent acts on."""
+        return self.nets.critic_features(self._obs(obs))
+
     def update(self, replay: Replay, step: int) -> dict[str, float]:
         cfg = self.cfg
         batch = replay.sample_transitions(cfg.batch_size)

@@ -5,6 +5,7 @@ from __future__ import annotations
 from typing import Protocol
 
 import numpy as np
+import torch
 
 from algorithms.common.replay import Replay
 
@@ -29,6 +30,13 @@ class Agent(Protocol):
 
     def update(self, replay: Replay, step: int) -> dict[str, float]:
         """One learning step at agent step `step`; returns scalar metrics."""
+        ...
+
+    def features(self, obs: np.ndarray) -> torch.Tensor:
+        """The representation the agent's critic reads, for a batch of uint8 observations
+        (B, views, 3 * frame_stack, H, W): float (B, D), computed without gradient on the
+        views the agent acts with. What research probes read out (experiments/); each agent
+        documents what it returns."""
         ...
 
     def state_dict(self) -> dict:

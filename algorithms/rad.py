@@ -202,6 +202,12 @@ class RADAgent:
         action, _, mean = self.nets.actor.sample(self.nets.actor_features(x))
         return (action if sample else mean)[0].cpu().numpy()
 
+    @torch.no_grad()
+    def features(self, obs: np.ndarray) -> torch.Tensor:
+        """The critic's encoder output (conv trunk, critic head: (B, feature_dim)) on the
+        centre crop the agent acts on."""
+        return self.nets.critic_features(center_crop(self._obs(obs), self.cfg.image_size))
+
     def update(self, replay: Replay, step: int) -> dict[str, float]:
         cfg = self.cfg
         batch = replay.sample_transitions(cfg.batch_size)

@@ -14,6 +14,9 @@ from __future__ import annotations
 import itertools
 from dataclasses import dataclass
 
+from algorithms.common.augment import VIEW_GENERATORS
+from algorithms.smuco.agent import SMuCoConfig
+
 ABLATION_TASK = "dmc/walker-walk"
 """Section 4.4: "We conduct these experiments under the same visual control task: walker walk"."""
 
@@ -25,14 +28,12 @@ value; 1 (no sequence) and 5 fill the range below it."""
 NUM_VIEWS = (1, 2, 5, 10, 15, 20)
 """Figure 5c, V. The text gives no values; 10 is Table 1's, 1 is a single view, 2 the most
 DRIBO handles, 5/15/20 fill the range around 10."""
-VIEW_GENERATORS = ("crop", "grayscale", "rotate", "color_jitter")
-"""Figure 6d: Random Crop, Grayscale, Rotate, Color Jitter (Section 4.4)."""
 VIEW_SIZES = (32, 64, 128, 256)
 """Figure 6e: "different size of views [32, 64, 128, 256]" (Section 4.4)."""
-RENDER_PER_VIEW = (76, 64)
-"""Figure 6e renders each point at view_size * 76 / 64 pixels: SMuCo's default render size
-(76) over its default view size (64), so every view is the same share of the image. A fixed
-render size cannot hold a 256-pixel view; tests check this matches SMuCoConfig's defaults."""
+RENDER_PER_VIEW = (SMuCoConfig().render_size, SMuCoConfig().view_size)
+"""(render, view): Figure 6e renders each point at view_size * render / view pixels, SMuCo's
+default render size over its default view size, so every view is the same share of the
+image. A fixed render size cannot hold a 256-pixel view."""
 
 
 @dataclass(frozen=True)
@@ -77,6 +78,7 @@ _FIG6 = {
     "fig6d": _ablation(
         "fig6d",
         "Figure 6d: SMuCo's view generators",
+        # Figure 6d: Random Crop, Grayscale, Rotate, Color Jitter (Section 4.4).
         ({"view_generator": g} for g in VIEW_GENERATORS),
     ),
     "fig6e": _ablation("fig6e", "Figure 6e: SMuCo's view sizes", _view_size_points()),

@@ -8,33 +8,20 @@ have no PlaNet value; they use 2, the value DreamerV2 and DrQ-v2 use on every DM
 
 from __future__ import annotations
 
-import os
-from dataclasses import dataclass
+from tasks.spec import TaskSpec
 
-
-@dataclass(frozen=True)
-class TaskSpec:
-    """One task: where it comes from and the settings that belong to it, not to an agent."""
-
-    id: str
-    suite: str
-    domain: str
-    task: str
-    action_repeat: int
-    cameras: tuple[int, ...] = (0,)
-    episode_frames: int = 1000
-    return_range: tuple[float, float] = (0.0, 1000.0)
-    in_paper: bool = True
+DMC_RANGE = (0.0, 1000.0)
+"""dm_control rewards lie in [0, 1] per simulator step and episodes last 1000 steps."""
 
 
 def _dmc(domain: str, task: str, action_repeat: int, in_paper: bool = True) -> TaskSpec:
-    # dm_control rewards lie in [0, 1] per simulator step and episodes last 1000 steps.
     return TaskSpec(
         id=f"dmc/{domain}-{task}",
         suite="dmc",
         domain=domain,
         task=task,
         action_repeat=action_repeat,
+        return_range=DMC_RANGE,
         in_paper=in_paper,
     )
 
@@ -42,6 +29,7 @@ def _dmc(domain: str, task: str, action_repeat: int, in_paper: bool = True) -> T
 TASKS: dict[str, TaskSpec] = {
     t.id: t
     for t in (
+        # The paper's tasks in its Table 2 order, which SUITES and PAPER_TASKS keep.
         _dmc("cheetah", "run", 4),
         _dmc("walker", "walk", 2),
         _dmc("ball_in_cup", "catch", 4),
@@ -61,6 +49,16 @@ SUITES: dict[str, tuple[str, ...]] = {
     "dmc": tuple(t.id for t in TASKS.values() if t.suite == "dmc" and t.in_paper),
 }
 
+PAPER_TASKS: tuple[str, ...] = (
+    *SUITES["dmc"],
+    # No SAPIEN environment here yet: these are rows of the paper's table, not tasks.
+    "sapien/basic_manipulation-uh",
+    "sapien/basic_manipulation-ud",
+    "sapien/basic_manipulation-hd",
+    "sapien/basic_manipulation-uhd",
+)
+"""The paper's Table 2 rows (and Figure 4 panels), in its order."""
+
 
 def get_task(task_id: str) -> TaskSpec:
     if task_id not in TASKS:
@@ -79,7 +77,8 @@ def make_env(
     """Builds the environment for `task_id` with observations (views, 3 * frame_stack, H, W)."""
     spec = get_task(task_id)
     if spec.suite == "dmc":
-        os.environ.setdefault("MUJOCO_GL", "egl")
+        # Imported here, not at the top: reading the task table (the aggregation, `harness
+        # list`) then needs neither MuJoCo nor a renderer.
         from tasks.dmc import DMCEnv
 
         return DMCEnv(

@@ -5,6 +5,7 @@ import pytest
 import torch
 
 from algorithms import ALGORITHMS
+from algorithms.common.augment import center_crop
 from algorithms.common.pixel_sac import update_actor_and_temperature
 from algorithms.common.replay import Replay
 from harness.config import resolve
@@ -93,6 +94,30 @@ def test_encoder_is_trained_by_the_critic(algo):
         g is None for g in grads(nets.actor_head)
     )
     assert all(torch.equal(a, b) for a, b in zip(actor_before, nets.actor.parameters()))
+
+
+@pytest.mark.parametrize("algo", ["rad", "drq"])
+def test_features_are_what_the_critic_reads_on_the_acting_input(algo):
+    agent, replay = make_agent(algo)
+    batch = replay.sample_transitions(6)
+    features = agent.features(batch["obs"])
+    assert features.shape == (6, agent.cfg.feature_dim) and features.dtype == torch.float32
+    assert not features.requires_grad
+    torch.testing.assert_close(agent.features(batch["obs"]), features, rtol=0, atol=0)
+    # The critic's step on the input the agent acts on (RAD's centre crop, DrQ's unshifted
+    # frames) feeds its Q networks exactly these features.
+    seen = []
+    agent.nets.critic.register_forward_hook(lambda m, args, out: seen.append(args[0].detach()))
+    obs, next_obs = agent._obs(batch["obs"]), agent._obs(batch["next_obs"])
+    if algo == "rad":
+        obs = center_crop(obs, agent.cfg.image_size)
+        next_obs = center_crop(next_obs, agent.cfg.image_size)
+    rest = (torch.as_tensor(batch["action"]), torch.ones(6, 1), torch.ones(6, 1))
+    if algo == "drq":
+        agent.update_critic([obs], *rest, [next_obs])
+    else:
+        agent.update_critic(obs, *rest, next_obs)
+    torch.testing.assert_close(seen[0], features, rtol=0, atol=0)
 
 
 def test_drq_target_averages_k_shifts():

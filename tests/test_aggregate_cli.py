@@ -5,9 +5,9 @@ import subprocess
 import sys
 
 import pytest
+from synthetic import write_run
 
 from harness.aggregate.cli import FIGURE_CHOICES, main, parse_frames, register
-from harness.aggregate.synthetic import write_run
 from harness.errors import UserError
 
 

@@ -3,6 +3,8 @@
 import csv
 import io
 
+from synthetic import write_run
+
 from harness.aggregate.cli import main
 from harness.aggregate.compare import (
     PAPER_TABLE,
@@ -12,7 +14,6 @@ from harness.aggregate.compare import (
     render_markdown,
 )
 from harness.aggregate.results import load_results
-from harness.aggregate.synthetic import write_run
 
 # the paper's means outside DMC's [0, 1000], named in the paper README
 PAPER_OUT_OF_RANGE = {

@@ -2,11 +2,11 @@
 
 import numpy as np
 import pytest
+from synthetic import SMUCO_DEFAULTS, write_run
 
 from harness.aggregate.cli import main
 from harness.aggregate.plots import ablation_figure, figure4
 from harness.aggregate.results import load_results
-from harness.aggregate.synthetic import SMUCO_DEFAULTS, write_run
 
 FRAMES = (0, 100, 200)
 

@@ -3,8 +3,9 @@
 import subprocess
 from html.parser import HTMLParser
 
+from synthetic import write_demo
+
 from harness.aggregate.cli import main
-from harness.aggregate.synthetic import write_demo
 
 CHROMIUM = "/usr/bin/chromium"
 FLAGS = [

@@ -4,9 +4,9 @@ import json
 import math
 
 import pytest
+from synthetic import write_run
 
 from harness.aggregate.results import load_results
-from synthetic import write_run
 from harness.errors import UserError
 
 GRID = {0: [1.0, 3.0], 10: [5.0, 7.0], 20: [9.0, 11.0], 30: [13.0, 15.0]}

@@ -4,11 +4,11 @@ import csv
 
 import numpy as np
 from rliable import metrics
+from synthetic import write_run
 
 from harness.aggregate.cli import main
 from harness.aggregate.results import load_results
 from harness.aggregate.stats import compute_stats, probability_of_improvement
-from harness.aggregate.synthetic import write_run
 
 # per-seed returns at frame 100 (one episode each): algo -> task -> seeds
 SCORES = {

@@ -4,9 +4,10 @@ import csv
 import io
 import statistics
 
+from synthetic import write_run
+
 from harness.aggregate.cli import main
 from harness.aggregate.results import load_results
-from harness.aggregate.synthetic import write_run
 from harness.aggregate.table import build_tables, render_csv, render_latex, render_markdown
 
 # episode returns per (algo, task, seed) at frame 100; frames 0 and 200 get other values

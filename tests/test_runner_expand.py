@@ -147,8 +147,6 @@ def test_ablation_studies_expand_for_real(tmp_path):
         with pytest.raises(UserError, match="needs algorithm 'smuco'"):
             expand(None, None, None, None, "paper", tmp_path, study="ablations")
         return
-    cfg = ALGORITHMS["smuco"].config()
-    assert studies.RENDER_PER_VIEW == (cfg.render_size, cfg.view_size)
     expected = {
         "fig5a": 7,
         "fig5b": len(studies.SEQ_LENS),
@@ -169,6 +167,13 @@ def test_ablation_studies_expand_for_real(tmp_path):
             assert run.path.parts[-4] == (
                 f"smuco@{run.config.variant}" if run.config.variant else "smuco"
             )
+    # Figure 6e: every view the default view's share of its render, 256-px views included.
+    cfg = ALGORITHMS["smuco"].config()
+    sizes = expand(None, None, None, 1, "paper", tmp_path, study="fig6e")
+    assert [r.config.agent.view_size for r in sizes] == list(studies.VIEW_SIZES)
+    for run in sizes:
+        agent = run.config.agent
+        assert agent.render_size * cfg.view_size == agent.view_size * cfg.render_size, agent
     seq = expand(None, None, None, 1, "paper", tmp_path, study="fig5b")
     assert [r.config.agent.seq_len for r in seq] == [1, 5, 10, 15, 20]
     assert [r.config.variant for r in seq] == [

@@ -8,10 +8,10 @@ from pathlib import Path
 
 import pytest
 
-from harness.executors import slurm
 from harness.errors import UserError
-from harness.store import MANIFEST
+from harness.executors import slurm
 from harness.status import collect, render
+from harness.store import MANIFEST
 
 
 def write(path: Path, obj: dict) -> None:

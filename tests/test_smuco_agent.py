@@ -188,6 +188,29 @@ def test_sac_reads_the_representation_of_the_views_it_is_told_to(sac_views, monk
     assert close if sac_views == "act" else not close
 
 
+def test_features_are_the_z_sac_reads_on_the_acting_views(monkeypatch):
+    agent, replay = make_agent(sac_views="act", act_views="center", sac_input="mean")
+    seen = {}
+
+    def update_critic(h_obs, *rest):
+        seen["h"] = h_obs
+        return {}
+
+    monkeypatch.setattr(agent, "update_critic", update_critic)
+    monkeypatch.setattr(agent, "update_actor_and_temperature", lambda h: {})
+    state = replay.rng.bit_generator.state
+    agent.update(replay, 1)
+    replay.rng.bit_generator.state = state  # the same sequences again
+    batch = replay.sample_sequences(agent.cfg.batch_size, agent.cfg.seq_len)
+    b, steps = batch["obs"].shape[:2]
+    z = agent.features(batch["obs"].reshape(b * steps, *batch["obs"].shape[2:]))
+    assert z.shape == (b * steps, agent.cfg.latent_dim) and z.dtype == torch.float32
+    assert not z.requires_grad
+    torch.testing.assert_close(agent.features(batch["obs"][:, 0]), z.unflatten(0, (b, steps))[:, 0])
+    pick = agent.sac_steps(*batch["action"].shape[:2])
+    torch.testing.assert_close(seen["h"], z.unflatten(0, (b, steps))[pick], rtol=0, atol=1e-6)
+
+
 def test_actor_step_trains_only_actor_and_temperature():
     agent, replay = make_agent()
     h = torch.randn(6, agent.cfg.latent_dim)

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from tasks import SUITES, TASKS, make_env
+from tasks import DMC_RANGE, PAPER_TASKS, SUITES, TASKS, make_env
 
 
 def make(task="dmc/cartpole-swingup", seed=0, size=32, stack=3, repeat=None):
@@ -25,6 +25,28 @@ def test_paper_suite_has_the_eight_tasks():
     # PlaNet's action repeats where it defines them.
     assert TASKS["dmc/cartpole-swingup"].action_repeat == 8
     assert TASKS["dmc/walker-walk"].action_repeat == 2
+    assert all(t.return_range == DMC_RANGE for t in TASKS.values() if t.suite == "dmc")
+
+
+def test_paper_rows_are_the_dmc_suite_then_sapien_in_the_papers_order():
+    assert PAPER_TASKS[:8] == SUITES["dmc"]
+    assert PAPER_TASKS[0] == "dmc/cheetah-run" and PAPER_TASKS[7] == "dmc/fish-swim"
+    assert [t.split("-")[-1] for t in PAPER_TASKS[8:]] == ["uh", "ud", "hd", "uhd"]
+    assert len(set(PAPER_TASKS)) == 12
+
+
+def test_physics_is_the_state_the_environment_steps_and_renders():
+    env = make(size=32, stack=1)
+    obs, _ = env.reset(seed=1)
+    physics = env.physics
+    qpos = physics.data.qpos.copy()
+    assert qpos.shape == (2,)  # cartpole: cart position, pole angle
+    np.testing.assert_array_equal(physics.render(32, 32, camera_id=0).transpose(2, 0, 1), obs[0])
+    obs, *_ = env.step(np.ones(1, dtype=np.float32))
+    assert env.physics is physics and not np.array_equal(physics.data.qpos, qpos)
+    np.testing.assert_array_equal(physics.render(32, 32, camera_id=0).transpose(2, 0, 1), obs[0])
+    with pytest.raises(AttributeError):
+        env.physics = None
 
 
 def test_observation_layout_and_frame_stack():

@@ -323,6 +323,15 @@ class SMuCoAgent:
         action, _, mean = self.actor.sample(z)
         return (action if sample else mean)[0].cpu().numpy()
 
+    @torch.no_grad()
+    def features(self, obs: np.ndarray) -> torch.Tensor:
+        """z: the mean of the joint posterior on the views the agent acts with (act_views),
+        (B, latent_dim). SAC reads this z when evaluating, and trains on it with
+        sac_views='act' and sac_input='mean' (on samples of this posterior with 'sample').
+        With act_views='random' the views, and so z, are drawn anew at every call."""
+        x = torch.as_tensor(obs, device=self.device)
+        return self.model.posterior(self.acting_views(x)).mean
+
     # -- learning
     def update(self, replay: Replay, step: int) -> dict[str, float]:
         cfg = self.cfg

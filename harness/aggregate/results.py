@@ -1,7 +1,8 @@
 """Discovery and loading of a results store, with a report of everything that was odd.
 
-A run is any folder `DIR/**/seed_*/` holding a `config.json`; algorithm, task, seed and
-variant come from that file, never from the path. Each run's `eval.csv` is read into
+Runs are found and their states read by the results store (`store.records`), exactly as
+`harness status` and the executors read them; a run is counted when it has a `config.json`,
+and its algorithm, task, seed and variant come from that file, never from the path. Each run's `eval.csv` is read into
 complete evaluations (one mean return per evaluation frame). Problems (failed runs, a
 half-written last line, a partial evaluation, a missing status) become `Problem`s that the
 commands print; none is dropped silently.
@@ -10,7 +11,6 @@ commands print; none is dropped silently.
 from __future__ import annotations
 
 import csv
-import json
 import math
 from collections import Counter
 from dataclasses import dataclass, field
@@ -19,7 +19,9 @@ from typing import Any
 
 import numpy as np
 
+from harness import store
 from harness.errors import UserError
+from tasks import DMC_RANGE, PAPER_TASKS  # the paper's Table 2 rows and DMC's return range
 
 PAPER_ALGOS = ("drq", "rad", "dreamerv2", "pisac", "slac", "dribo", "smuco")
 """The paper's Table 2 columns, in its order."""
@@ -35,26 +37,15 @@ ALGO_NAMES = {
 }
 """Display names of the paper's algorithms; other ids are shown as they are."""
 
-PAPER_TASKS = (
-    "dmc/cheetah-run",
-    "dmc/walker-walk",
-    "dmc/ball_in_cup-catch",
-    "dmc/finger-spin",
-    "dmc/acrobot-swingup",
-    "dmc/humanoid-run",
-    "dmc/hopper-hop",
-    "dmc/fish-swim",
-    "sapien/basic_manipulation-uh",
-    "sapien/basic_manipulation-ud",
-    "sapien/basic_manipulation-hd",
-    "sapien/basic_manipulation-uhd",
-)
-"""The paper's Table 2 rows (and Figure 4 panels), in its order."""
-
-DMC_RANGE = (0.0, 1000.0)
-"""DMC rewards lie in [0, 1] per step over 1000-step episodes (paper README)."""
-
-STATES = ("running", "done", "failed")
+STATES = store.STATES
+_STATE_NOTES = {
+    "running": "still running: {done}/{total} frames",
+    "stopped": "not finished and not running: {done}/{total} frames (rerun to resume)",
+    "queued": "queued on Slurm, not started",
+    "pending": "not started",
+    "lost": "{error}: {done}/{total} frames",
+    "broken": "{error}",
+}
 
 
 @dataclass(frozen=True)
@@ -187,7 +178,7 @@ class Results:
             f"read {len(self.runs)} runs from {self.root}: {len(algos)} algorithms "
             f"({', '.join(algos)}), {len(tasks)} tasks",
             "states: "
-            + ", ".join(f"{states[s]} {s}" for s in (*STATES, "unknown") if states[s])
+            + ", ".join(f"{states[s]} {s}" for s in STATES if states[s])
             + (" (failed runs are left out of every number)" if states["failed"] else ""),
         ]
         variants = [r for r in self.usable if r.variant]
@@ -246,12 +237,13 @@ def load_results(root: str | Path) -> Results:
     problems: list[Problem] = []
     runs: list[Run] = []
     seen: dict[tuple[str, str, str, int], Path] = {}
-    for folder in sorted(p for p in root.glob("**/seed_*") if p.is_dir()):
+    for record in store.records(root):
+        folder = record.path
         where = _relative(folder, root)
-        if not (folder / "config.json").is_file():
-            problems.append(Problem("missing", where, "no config.json: not counted as a run"))
+        if record.config is None:
+            problems.append(_no_config(record, where))
             continue
-        run = _load_run(folder, where, problems)
+        run = _load_run(record, where, problems)
         if run is None:
             continue
         key = (run.algo, run.variant, run.task, run.seed)
@@ -274,6 +266,16 @@ def load_results(root: str | Path) -> Results:
     return Results(root=root, runs=runs, problems=problems)
 
 
+def _no_config(record: store.RunRecord, where: str) -> Problem:
+    if record.state == "failed":
+        return Problem(
+            "failed", where, f"run failed ({record.error or 'no error given'}): left out"
+        )
+    if record.state in ("pending", "queued", "running"):
+        return Problem(record.state, where, "not started: no config.json yet")
+    return Problem(record.state, where, "no readable config.json: not counted as a run")
+
+
 def _relative(path: Path, root: Path) -> str:
     try:
         return str(path.relative_to(root))
@@ -281,15 +283,8 @@ def _relative(path: Path, root: Path) -> str:
         return str(path)
 
 
-def _load_run(folder: Path, where: str, problems: list[Problem]) -> Run | None:
-    try:
-        config = json.loads((folder / "config.json").read_text())
-    except (OSError, ValueError) as err:
-        problems.append(Problem("unreadable", where, f"config.json: {err}; run ignored"))
-        return None
-    if not isinstance(config, dict):
-        problems.append(Problem("unreadable", where, "config.json is not an object; ignored"))
-        return None
+def _load_run(record: store.RunRecord, where: str, problems: list[Problem]) -> Run | None:
+    folder, config = record.path, record.config
     algo, task, seed = config.get("algo"), config.get("task"), config.get("seed")
     if not isinstance(algo, str) or not isinstance(task, str) or not isinstance(seed, int):
         problems.append(
@@ -304,16 +299,21 @@ def _load_run(folder: Path, where: str, problems: list[Problem]) -> Run | None:
     if return_range is None and suite == "dmc":
         return_range = DMC_RANGE
     eval_episodes = _positive_int(train.get("eval_episodes"))
-    state, error, frames_done, frames_total = _load_status(folder, where, problems)
-    frames_total = frames_total or _positive_int(train.get("frames"))
+    state, error = record.state, record.error
+    frames_done = record.frames_done if isinstance(record.frames_done, int) else None
+    frames_total = _positive_int(train.get("frames")) or _positive_int(record.frames_total)
     evaluations = _load_evaluations(folder / "eval.csv", where, eval_episodes, problems)
     if state == "failed":
         problems.append(
             Problem("failed", where, f"run failed ({error or 'no error given'}): left out")
         )
-    elif state == "running":
+    elif state != "done":
         problems.append(
-            Problem("running", where, f"still running: {frames_done}/{frames_total} frames")
+            Problem(
+                state,
+                where,
+                _STATE_NOTES[state].format(done=frames_done or 0, total=frames_total, error=error),
+            )
         )
     if return_range is not None:
         _check_returns(evaluations, return_range, where, problems)
@@ -352,32 +352,6 @@ def _parse_range(value: Any) -> tuple[float, float] | None:
     if not (math.isfinite(low) and math.isfinite(high) and low < high):
         return None
     return low, high
-
-
-def _load_status(
-    folder: Path, where: str, problems: list[Problem]
-) -> tuple[str, str | None, int | None, int | None]:
-    path = folder / "status.json"
-    if not path.is_file():
-        problems.append(Problem("unknown state", where, "no status.json: state unknown"))
-        return "unknown", None, None, None
-    try:
-        status = json.loads(path.read_text())
-    except (OSError, ValueError) as err:
-        problems.append(Problem("unknown state", where, f"status.json unreadable: {err}"))
-        return "unknown", None, None, None
-    if not isinstance(status, dict) or status.get("state") not in STATES:
-        problems.append(Problem("unknown state", where, "status.json has no valid state"))
-        return "unknown", None, None, None
-    error = status.get("error")
-    frames_done = status.get("frames_done")
-    frames_total = status.get("frames_total")
-    return (
-        status["state"],
-        str(error) if error is not None else None,
-        frames_done if isinstance(frames_done, int) else None,
-        _positive_int(frames_total),
-    )
 
 
 def _load_evaluations(

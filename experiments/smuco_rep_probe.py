@@ -11,9 +11,9 @@ separates what the objective and the view settings let the encoder carry from wh
 co-trained SAC does with it; each `--set` is one configuration, compared on the same frames.
 `--save DIR` writes the representation of one configuration after its last step as a run
 folder (config.json and checkpoint.pt, with SAC at its initial weights), which
-`benchmarks/state_control.py --features DIR` trains SAC on, frozen.
+`experiments/state_control.py --features DIR` trains SAC on, frozen.
 
-python benchmarks/smuco_rep_probe.py --set render_size=56,view_size=48 --set use_rec=false \
+python experiments/smuco_rep_probe.py --set render_size=56,view_size=48 --set use_rec=false \
     --steps 500,1000,2000,4000 [--save DIR]
 """
 
@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import os
 import time
 from pathlib import Path
@@ -44,6 +43,7 @@ from algorithms.common.replay import Replay  # noqa: E402
 from algorithms.smuco.agent import PRESETS, SMuCoAgent, SMuCoConfig  # noqa: E402
 from harness.config import field_types, parse_overrides, parse_value  # noqa: E402
 from harness.errors import UserError  # noqa: E402
+from harness.store import RunFolder  # noqa: E402
 
 DEFAULT_BEHAVIOUR = Path("results/validation-cpu-300k/drq/dmc/cartpole-swingup/seed_2")
 
@@ -91,7 +91,7 @@ def main() -> None:
     checkpoints = sorted(int(s) for s in args.steps.split(","))
     base = PRESETS["cpu"]
     if args.start_from:
-        base = json.loads((args.start_from / "config.json").read_text())["agent"]
+        base = RunFolder(args.start_from).config()["agent"]
     try:
         cfgs = [configure(base, text) for text in args.set or [""]]
     except (UserError, ValueError) as err:
@@ -114,9 +114,7 @@ def main() -> None:
         torch.manual_seed(args.seed)
         agent = SMuCoAgent(cfg, obs.shape[1:], action_dim, torch.device("cpu"))
         if args.start_from:
-            ckpt = torch.load(
-                args.start_from / "checkpoint.pt", map_location="cpu", weights_only=False
-            )
+            ckpt = RunFolder(args.start_from).load_checkpoint(map_location="cpu")
             agent.load_state_dict(ckpt["agent"])
         done, seconds = 0, 0.0
         for target in [0, *checkpoints]:
@@ -127,7 +125,7 @@ def main() -> None:
                 agent.update_representation(views, torch.as_tensor(batch["action"]))
                 done += 1
             seconds += time.perf_counter() - start
-            x = features(agent, "smuco", obs)
+            x = features(agent, obs)
             (linear,) = cross_validated(x, states, ep_index, args.folds, 1.0, args.seed, mlp=False)
             cells = " | ".join(f"{v:.2f}" for v in linear.tolist())
             rate = f"{seconds / done:.3f}" if done else "–"
@@ -138,7 +136,7 @@ def main() -> None:
 
 def save(folder: Path, agent: SMuCoAgent, cfg: SMuCoConfig, args) -> None:
     """The probe's model as a run folder that agent_probe.load_agent reads."""
-    behaviour = json.loads((args.behaviour / "config.json").read_text())
+    behaviour = RunFolder(args.behaviour).config()
     folder.mkdir(parents=True)
     config = {
         "algo": "smuco",
@@ -146,11 +144,12 @@ def save(folder: Path, agent: SMuCoAgent, cfg: SMuCoConfig, args) -> None:
         "seed": args.seed,
         "agent": dataclasses.asdict(cfg),
         "train": {"action_repeat": behaviour["train"]["action_repeat"]},
-        "made_by": "benchmarks/smuco_rep_probe.py, Eq. 8 only on the frames of "
+        "made_by": "experiments/smuco_rep_probe.py, Eq. 8 only on the frames of "
         f"{args.episodes} episodes of {args.behaviour}; steps {args.steps}",
     }
-    (folder / "config.json").write_text(json.dumps(config, indent=2) + "\n")
-    torch.save({"agent": agent.state_dict(), "counters": {"frame": 0}}, folder / "checkpoint.pt")
+    run = RunFolder(folder)
+    run.write_config(config)
+    run.save_checkpoint({"agent": agent.state_dict(), "counters": {"frame": 0}})
     print(f"saved the model of {config['made_by']} in {folder}")
 
 

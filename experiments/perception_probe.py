@@ -13,8 +13,8 @@ convolutions, a 2048-unit layer, the 64-d posterior mean read out), on random `-
 crops of the `--size`-px render in training and the centre crop held out, as the agent
 trains and acts.
 
-python benchmarks/perception_probe.py [--size 48] [--layers 2] [--steps 250,500,1000,2000]
-python benchmarks/perception_probe.py --encoder smuco --size 40 --view 32
+python experiments/perception_probe.py [--size 48] [--layers 2] [--steps 250,500,1000,2000]
+python experiments/perception_probe.py --encoder smuco --size 40 --view 32
 """
 
 from __future__ import annotations
@@ -40,7 +40,7 @@ QUANTITIES = ("cart x", "cos angle", "sin angle", "cart vel", "angular vel")
 def collect(episodes: int, size: int, seed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Frame stacks (n, 9, size, size), states (n, 5) and the episode of each row."""
     env = make_env("dmc/cartpole-swingup", seed=seed, render_size=size, frame_stack=3)
-    physics = env._env.physics
+    physics = env.physics
     rng = np.random.default_rng(seed)
     frames, states, episode = [], [], []
     for k in range(episodes):

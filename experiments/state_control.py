@@ -8,13 +8,13 @@ state vector instead of frames, so no encoder. If this learns a task in a budget
 pixel agents do not, the gap at that budget is perception, not the reinforcement learning.
 
 With `--features RUN_DIR` the same SAC reads, instead of the state, the representation that
-run's critic reads (agent_probe.features: RAD's and DrQ's 50-d critic features, SMuCo's
+run's critic reads (the agent's `features`: RAD's and DrQ's 50-d critic features, SMuCo's
 posterior mean on centre views), computed from the frames by that run's encoder frozen at
 its last checkpoint (or at its initial weights with `--initial`). Whether SAC learns from a
 frozen representation as it learns from the state says whether the representation holds
 what control needs, apart from how it was co-trained.
 
-python benchmarks/state_control.py [--task dmc/cartpole-swingup] [--frames 50000] [--seeds 3]
+python experiments/state_control.py [--task dmc/cartpole-swingup] [--frames 50000] [--seeds 3]
     [--features RUN_DIR [--initial]]
 """
 
@@ -23,7 +23,6 @@ from __future__ import annotations
 import argparse
 import copy
 import dataclasses
-import json
 import math
 import os
 import time
@@ -33,7 +32,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
-from agent_probe import features, load_agent  # noqa: E402
+from agent_probe import load_agent  # noqa: E402
 from dm_control import suite  # noqa: E402
 
 from algorithms.common.sac import (  # noqa: E402
@@ -47,6 +46,7 @@ from algorithms.common.sac import (  # noqa: E402
     td_target,
     temperature_loss,
 )
+from harness.store import RunFolder  # noqa: E402
 from tasks import get_task, make_env  # noqa: E402
 
 
@@ -81,8 +81,8 @@ class StateEnv:
 class FeatureEnv:
     """The harness's pixel environment, observed through a frozen agent's representation."""
 
-    def __init__(self, task_id: str, seed: int, agent, algo: str, cfg: dict) -> None:
-        self.agent, self.algo = agent, algo
+    def __init__(self, task_id: str, seed: int, agent, cfg: dict) -> None:
+        self.agent = agent
         self.repeat = cfg["train"]["action_repeat"] or get_task(task_id).action_repeat
         self.env = make_env(
             task_id,
@@ -94,7 +94,7 @@ class FeatureEnv:
         self.action_dim = self.env.action_space.shape[0]
 
     def _features(self, obs: np.ndarray) -> np.ndarray:
-        return features(self.agent, self.algo, obs[None])[0].float().numpy()
+        return self.agent.features(obs[None])[0].numpy()
 
     def reset(self) -> np.ndarray:
         return self._features(self.env.reset()[0])
@@ -106,7 +106,7 @@ class FeatureEnv:
 
 def frozen_representation(run_dir: Path, task_id: str, trained: bool):
     """A maker of FeatureEnvs over `run_dir`'s agent, and the frames it had trained for."""
-    cfg = json.loads((run_dir / "config.json").read_text())
+    cfg = RunFolder(run_dir).config()
     if cfg["task"] != task_id:
         raise SystemExit(f"--features {run_dir}: trained on {cfg['task']}, not {task_id}")
     probe = make_env(
@@ -119,7 +119,7 @@ def frozen_representation(run_dir: Path, task_id: str, trained: bool):
     agent, frames = load_agent(run_dir, shape, action_dim, trained)
     if cfg["algo"] == "smuco":  # one representation per state, whatever views it acted on
         agent.cfg = dataclasses.replace(agent.cfg, act_views="center")
-    return (lambda task, seed: FeatureEnv(task, seed, agent, cfg["algo"], cfg)), frames
+    return (lambda task, seed: FeatureEnv(task, seed, agent, cfg)), frames
 
 
 def run(

@@ -3,13 +3,13 @@ aggregation commands without training anything.
 
 `write_run` writes one run folder (config.json, eval.csv, status.json) from given returns;
 `write_demo` writes a small store with several algorithms, tasks, seeds, an ablation sweep,
-a failed run and a half-written CSV. `python -m harness.aggregate.synthetic DIR` runs
-`write_demo`.
+a failed run and a half-written CSV. `python tests/synthetic.py DIR` runs `write_demo`.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -17,16 +17,12 @@ from typing import Any
 
 import numpy as np
 
-SMUCO_DEFAULTS = {
-    "use_rec": True,
-    "use_ll": True,
-    "use_tc": True,
-    "seq_len": 10,
-    "num_views": 10,
-    "view_generator": "crop",
-    "view_size": 64,
-}
-"""The ablation keys of a plain SMuCo run in the demo store (V = T = 10 as in Table 1)."""
+from algorithms.smuco import SMuCoConfig
+from harness.aggregate.plots import ABLATION_KEYS
+from tasks import DMC_RANGE
+
+SMUCO_DEFAULTS = {k: v for k, v in dataclasses.asdict(SMuCoConfig()).items() if k in ABLATION_KEYS}
+"""The ablation keys of a plain SMuCo run, at SMuCoConfig's defaults (the paper's)."""
 
 
 def write_run(
@@ -56,7 +52,7 @@ def write_run(
     suite, name = task.split("/", 1)
     frames = sorted(evaluations)
     if return_range is None and suite == "dmc":
-        return_range = [0, 1000]
+        return_range = DMC_RANGE
     config: dict[str, Any] = {
         "algo": algo,
         "task": task,

@@ -1,6 +1,6 @@
 """Evaluation return of the uniform random policy, the floor the learning evidence is read against.
 
-python benchmarks/random_policy.py [--task dmc/cartpole-swingup] [--episodes 20]
+python experiments/random_policy.py [--task dmc/cartpole-swingup] [--episodes 20]
 """
 
 from __future__ import annotations

@@ -14,7 +14,7 @@ features nonlinearly); each is scored by R^2 on held-out episodes, averaged over
 whole episodes, and says how much of each quantity the representation carries. The same agent at its initial weights is the floor:
 what random features of these frames already carry.
 
-python benchmarks/agent_probe.py RUN_DIR [RUN_DIR ...] [--behaviour RUN_DIR] [--episodes 20]
+python experiments/agent_probe.py RUN_DIR [RUN_DIR ...] [--behaviour RUN_DIR] [--episodes 20]
     [--smuco-views act|center]
 """
 
@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import os
 from pathlib import Path
 
@@ -32,34 +31,26 @@ import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
 from algorithms import ALGORITHMS  # noqa: E402
-from algorithms.common.augment import center_crop  # noqa: E402
-from algorithms.protocol import view_batch  # noqa: E402
+from harness.store import RunFolder  # noqa: E402
 from tasks import make_env  # noqa: E402
 
 TASK = "dmc/cartpole-swingup"
 QUANTITIES = ("cart x", "cos angle", "sin angle", "cart vel", "angular vel")
 
 
-@torch.no_grad()
-def features(agent, algo: str, obs: np.ndarray, chunk: int = 250) -> torch.Tensor:
-    """The representation the critic reads for observations (n, views, 3S, H, W)."""
-    out = []
-    for start in range(0, len(obs), chunk):
-        x = torch.as_tensor(obs[start : start + chunk], device=agent.device)
-        if algo == "smuco":
-            out.append(agent.model.posterior(agent.acting_views(x)).mean)
-            continue
-        x = view_batch(x, agent.cfg.views)
-        if algo == "rad":
-            x = center_crop(x, agent.cfg.image_size)
-        out.append(agent.nets.critic_features(x))
-    return torch.cat(out).double()
+def features(agent, obs: np.ndarray, chunk: int = 250) -> torch.Tensor:
+    """The agent's `features`, the representation its critic reads, for observations
+    (n, views, 3S, H, W), `chunk` at a time, in float64 for the read-outs."""
+    return torch.cat(
+        [agent.features(obs[i : i + chunk]) for i in range(0, len(obs), chunk)]
+    ).double()
 
 
 def load_agent(run: Path, shape: tuple[int, ...], action_dim: int, trained: bool):
     """The run's agent at its last checkpoint's weights, or at its initial weights, and the
     frames it had trained for."""
-    cfg = json.loads((run / "config.json").read_text())
+    folder = RunFolder(run)
+    cfg = folder.config()
     entry = ALGORITHMS[cfg["algo"]]
     fields = dict(cfg["agent"])
     if cfg["algo"] == "rad":
@@ -69,7 +60,7 @@ def load_agent(run: Path, shape: tuple[int, ...], action_dim: int, trained: bool
     agent = entry.agent(entry.config(**fields), shape, action_dim, torch.device("cpu"))
     frames = 0
     if trained:
-        ckpt = torch.load(run / "checkpoint.pt", map_location="cpu", weights_only=False)
+        ckpt = folder.load_checkpoint(map_location="cpu")
         agent.load_state_dict(ckpt["agent"])
         frames = ckpt["counters"]["frame"]
     return agent, frames
@@ -81,7 +72,7 @@ def play(behaviour: Path, sizes: set[int], episodes: int, seed: int):
     frames per size (steps + 1, each (1, 3, H, W)) and its actions, rewards and states
     (cart x, cos and sin of the angle, cart velocity, angular velocity) per step, and the
     action dimension."""
-    cfg = json.loads((behaviour / "config.json").read_text())
+    cfg = RunFolder(behaviour).config()
     agent_cfg = cfg["agent"]
     env = make_env(
         cfg["task"],
@@ -92,7 +83,7 @@ def play(behaviour: Path, sizes: set[int], episodes: int, seed: int):
     )
     shape, action_dim = env.observation_space.shape, env.action_space.shape[0]
     actor, _ = load_agent(behaviour, shape, action_dim, trained=True)
-    physics = env._env.physics
+    physics = env.physics
     out = []
     for _ in range(episodes):
         obs, _ = env.reset()
@@ -199,8 +190,8 @@ def main() -> None:
         p.error(f"--folds {args.folds}: needs 2 <= folds <= --episodes ({args.episodes})")
     torch.set_num_threads(args.threads)
     behaviour = args.behaviour or args.runs[0]
-    configs = {run: json.loads((run / "config.json").read_text()) for run in args.runs}
-    tasks = {json.loads((behaviour / "config.json").read_text())["task"]}
+    configs = {run: RunFolder(run).config() for run in args.runs}
+    tasks = {RunFolder(behaviour).config()["task"]}
     tasks |= {c["task"] for c in configs.values()}
     if tasks != {TASK}:
         p.error(f"runs of {', '.join(sorted(tasks))}: this probe reads the state of {TASK} only")
@@ -220,7 +211,7 @@ def main() -> None:
             agent, frames = load_agent(run, obs.shape[1:], action_dim, trained)
             if cfg["algo"] == "smuco" and args.smuco_views == "center":
                 agent.cfg = dataclasses.replace(agent.cfg, act_views="center")
-            x = features(agent, cfg["algo"], obs)
+            x = features(agent, obs)
             weights = "trained" if trained else "initial"
             for name, score in zip(
                 ("linear", "mlp"),

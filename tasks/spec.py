@@ -1,0 +1,20 @@
+"""What one task is: the record the task table holds and the environments are built from."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class TaskSpec:
+    """One task: where it comes from and the settings that belong to it, not to an agent."""
+
+    id: str
+    suite: str
+    domain: str
+    task: str
+    action_repeat: int
+    return_range: tuple[float, float]
+    cameras: tuple[int, ...] = (0,)
+    episode_frames: int = 1000
+    in_paper: bool = True
