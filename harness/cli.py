@@ -9,7 +9,7 @@ import sys
 from pathlib import Path
 
 from harness.aggregate.cli import register as register_aggregate
-from harness.errors import UserError, check_folder
+from harness.errors import UserError, WriteError, check_folder
 
 
 def _csv(text: str) -> list[str]:
@@ -234,7 +234,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     curves = sorted({str(run.path.parent.parent) for run in runs})
     print("evaluation curves (eval.csv per seed) in: " + ", ".join(curves))
     print(summary_line(counts, len(runs), extra))
-    return 1 if counts.failed else 0
+    return 1 if counts.failed or counts.lost else 0
 
 
 def cmd_status(args: argparse.Namespace) -> int:
@@ -284,7 +284,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         return args.func(args)
-    except UserError as err:
+    except (UserError, WriteError) as err:  # WriteError: a results or output folder's write
         print(f"harness: error: {err}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

@@ -132,6 +132,12 @@ class ResolvedConfig:
     def action_repeat(self) -> int:
         return self.train.action_repeat or TASKS[self.task].action_repeat
 
+    @property
+    def sections(self) -> dict[str, type]:
+        """The config dataclass of each section of `to_dict` (the store's identity check reads
+        their defaults and field metadata)."""
+        return {"train": type(self.train), "agent": type(self.agent)}
+
     def to_dict(self) -> dict:
         spec = TASKS[self.task]
         return {

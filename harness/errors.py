@@ -1,5 +1,5 @@
-"""The one exception type that the CLI turns into a single error line and a non-zero exit,
-and the check of an output folder that raises it."""
+"""The exception types that the CLI turns into a single error line and exit code 2, and the
+check of an output folder that raises one."""
 
 from __future__ import annotations
 
@@ -8,6 +8,14 @@ from pathlib import Path
 
 class UserError(Exception):
     """Bad input from the user: the message names the bad value and the valid choices."""
+
+
+class WriteError(OSError):
+    """A write into a results or output folder failed (unwritable, read-only, full): the
+    message names the file and the reason. The CLI reports it in one line, like a UserError."""
+
+    def __str__(self) -> str:
+        return self.strerror or super().__str__()
 
 
 def check_folder(flag: str, path: str | Path, file_suffixes: tuple[str, ...] = ()) -> None:

@@ -2,9 +2,16 @@
 
 Seed steps of uniform random actions, then one `agent.update` per agent step; an evaluation
 of `eval_episodes` episodes with the policy's mean action at frame 0 and every
-`eval_every_frames` frames; a checkpoint after each evaluation. Evaluations and checkpoints
-fall on episode ends (budgets are whole episodes), so a resumed run restarts a fresh episode
-from exactly the state it saved: no evaluation point is lost or repeated.
+`eval_every_frames` frames; a checkpoint after each evaluation. Evaluations and these
+checkpoints fall on episode ends (budgets are whole episodes), so a resumed run restarts a
+fresh episode from exactly the state it saved: no evaluation point is lost or repeated.
+
+A `StopRequest` (the Slurm executor sets one from its preemption signal) is taken after the
+agent step it interrupted (an evaluation in progress first finishes and is checkpointed): the
+loop saves a checkpoint that also keeps the episode in progress (the environment's own state,
+the observation, the episode's return and metric sums; the replay keeps its open episode) and
+`train()` returns "stopped". A run resumed from it goes on with the same episode exactly as
+if it had never stopped.
 """
 
 from __future__ import annotations
@@ -32,6 +39,24 @@ class NonFiniteLoss(RuntimeError):
     pass
 
 
+class StopRequest:
+    """A request to checkpoint and stop, safe to make from a signal handler: `set()` only sets
+    a flag (no lock, so a signal that interrupts it cannot deadlock), which the loop reads once
+    per agent step."""
+
+    def __init__(self) -> None:
+        self.requested = False
+        self.frame: int | None = None
+        """The run's frame when the request came (None: before the loop started)."""
+        self.counters: Counters | None = None
+        """The counters of the run it stops; the loop sets them."""
+
+    def set(self) -> None:
+        if not self.requested:
+            self.frame = self.counters.frame if self.counters is not None else None
+        self.requested = True
+
+
 @dataclass
 class Counters:
     frame: int = 0
@@ -40,6 +65,44 @@ class Counters:
     next_eval: int = 0
     eval_rows: list[dict] = field(default_factory=list)
     train_rows: int = 0
+
+
+@dataclass
+class Episode:
+    """A training episode in progress: what a checkpoint taken in its middle keeps of it."""
+
+    obs: np.ndarray
+    start_frame: int
+    ret: float = 0.0
+    sums: dict[str, float] = field(default_factory=dict)
+    counts: dict[str, int] = field(default_factory=dict)
+    seconds: float = 0.0
+    """Wall time spent in it before the last resume (for its frames per second)."""
+
+
+def _plain(obj):
+    """numpy arrays as tensors and numpy scalars as python numbers, recursively: what a
+    checkpoint loaded with weights_only may hold."""
+    if isinstance(obj, np.ndarray):
+        return torch.from_numpy(obj.copy())
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, dict):
+        return {k: _plain(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return type(obj)(_plain(v) for v in obj)
+    return obj
+
+
+def _arrays(obj):
+    """The inverse of `_plain` for arrays: the tensors of a loaded checkpoint as numpy arrays."""
+    if isinstance(obj, torch.Tensor):
+        return obj.numpy()
+    if isinstance(obj, dict):
+        return {k: _arrays(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return type(obj)(_arrays(v) for v in obj)
+    return obj
 
 
 def default_env_factory(cfg: ResolvedConfig, seed: int):
@@ -96,12 +159,15 @@ def train(
     progress: bool = True,
     make_env_fn: Callable = default_env_factory,
     make_agent_fn: Callable = default_agent_factory,
+    stop: StopRequest | None = None,
 ) -> str:
-    """Trains (or resumes, or skips) one run into `path`; returns its final state."""
+    """Trains (or resumes, or skips) one run into `path`; returns "done", or "stopped" when
+    `stop` was requested before the end (after a checkpoint to resume from)."""
     folder = store.RunFolder(path)
     config = cfg.to_dict()
-    store.check_compatible(folder.path, config)
+    store.check_compatible(folder.path, config, sections=cfg.sections)
     with folder.lock():
+        folder.remove_stale_temporaries()
         if folder.is_done():
             return "done"
         folder.check_resumable()
@@ -109,19 +175,20 @@ def train(
         if threads > 0:
             torch.set_num_threads(threads)
         if folder.config() is None:
-            folder.write_config(config | store.provenance(str(dev)))
+            folder.write_config(
+                {"format": store.FORMAT_VERSION} | config | store.provenance(str(dev))
+            )
         # An error propagates to the executor, which records it (RunFolder.mark_failed).
-        run = _Run(cfg, folder, dev, tensorboard, progress, make_env_fn, make_agent_fn)
+        run = _Run(cfg, folder, dev, tensorboard, progress, make_env_fn, make_agent_fn, stop)
         try:
-            run.loop()
+            return run.loop()
         finally:
             run.close()
-        return "done"
 
 
 class _Run:
     def __init__(
-        self, cfg, folder, device, tensorboard, progress, make_env_fn, make_agent_fn
+        self, cfg, folder, device, tensorboard, progress, make_env_fn, make_agent_fn, stop
     ) -> None:
         self.cfg, self.folder, self.device = cfg, folder, device
         spec = TASKS[cfg.task]
@@ -146,8 +213,12 @@ class _Run:
         )
         self.action_rng = np.random.default_rng(cfg.seed + 1)
         self.counters = Counters()
+        self.episode: Episode | None = None
         self.train_columns = [*store.TRAIN_COLUMNS, *self.agent.metrics]
         self._restore()
+        self._saved_step = self.counters.step if self.folder.has_checkpoint() else None
+        self.stop = stop or StopRequest()
+        self.stop.counters = self.counters
         self.writer = None
         if tensorboard:
             from torch.utils.tensorboard import SummaryWriter
@@ -179,26 +250,32 @@ class _Run:
         self.action_rng.bit_generator.state = ckpt["action_rng"]
         _set_rng_state(ckpt["rng"])
         self.counters = Counters(**ckpt["counters"])
+        episode = ckpt.get("episode")  # None: the checkpoint fell on an episode's end
+        if episode is not None:
+            episode = _arrays(episode)
+            self.env.set_state(episode.pop("env"))
+            self.episode = Episode(**episode)
         # Rows written after the checkpoint belong to a future that is being replayed.
         self.folder.write_eval(self.counters.eval_rows)
         self.folder.keep_train_rows(self.counters.train_rows)
 
     def _checkpoint(self) -> None:
         c = self.counters
-        # A return sums the task's rewards, numpy scalars; the checkpoint keeps python numbers.
-        eval_rows = [
-            {k: v.item() if isinstance(v, np.generic) else v for k, v in row.items()}
-            for row in c.eval_rows
-        ]
+        episode = None
+        if self.episode is not None:
+            episode = {"env": self.env.get_state()} | vars(self.episode)
         ckpt = {
             "agent": self.agent.state_dict(),
             "replay": self.replay.state_dict(),
             "env_rng": self.env.get_rng_state(),
             "action_rng": self.action_rng.bit_generator.state,
             "rng": _rng_state(),
-            "counters": vars(c) | {"eval_rows": eval_rows},
+            # A return sums the task's rewards, numpy scalars: they are kept as python numbers.
+            "counters": _plain(vars(c)),
+            "episode": _plain(episode),
         }
         self.folder.save_checkpoint(ckpt)
+        self._saved_step = c.step
         # eval.csv follows the checkpoint: a kill between the two is repaired on resume.
         self.folder.write_eval(c.eval_rows)
 
@@ -219,7 +296,8 @@ class _Run:
         )
 
     # -- the loop
-    def loop(self) -> None:
+    def loop(self) -> str:
+        """Trains to the budget ("done") or until a stop request is taken ("stopped")."""
         c = self.counters
         self.write_status("running")
         while True:
@@ -232,53 +310,64 @@ class _Run:
                 self.write_status("running")
             if c.frame >= self.total:
                 break
-            self.train_episode()
+            if self.stop.requested or not self.train_episode():
+                if self._saved_step != c.step:  # between episodes, after no evaluation
+                    self._checkpoint()
+                    self.write_status("running")
+                return "stopped"
         self.write_status("done")
+        return "done"
 
-    def train_episode(self) -> None:
+    def train_episode(self) -> bool:
+        """Trains one episode, or the rest of the one a checkpoint kept; returns False when a
+        stop request is taken in its middle (it stays open, for the checkpoint to keep)."""
         c, cfg = self.counters, self.cfg
-        obs, _ = self.env.reset()
-        self.replay.start_episode(self.env.last_frame)
-        sums: dict[str, float] = {}
-        counts: dict[str, int] = {}
-        ep_return, start = 0.0, time.perf_counter()
-        start_frame = c.frame
+        if self.episode is None:
+            obs, _ = self.env.reset()
+            self.replay.start_episode(self.env.last_frame)
+            self.episode = Episode(obs=obs, start_frame=c.frame)
+        ep, start = self.episode, time.perf_counter()
         done = False
         while not done:
             if c.step < cfg.agent.seed_steps:
                 action = self.action_rng.uniform(-1.0, 1.0, self.action_dim).astype(np.float32)
             else:
-                action = self.agent.act(obs, sample=True)
-            obs, reward, terminated, truncated, info = self.env.step(action)
+                action = self.agent.act(ep.obs, sample=True)
+            ep.obs, reward, terminated, truncated, info = self.env.step(action)
             done = terminated or truncated
             self.replay.add(action, reward, info["discount"], self.env.last_frame, done)
-            ep_return += reward
+            ep.ret += reward
             c.step += 1
-            c.frame = start_frame + info["frames"]
+            c.frame = ep.start_frame + info["frames"]
             if c.step > cfg.agent.seed_steps:
                 metrics = self.agent.update(self.replay, c.step)
                 for key, value in metrics.items():
                     if not math.isfinite(value):
                         raise NonFiniteLoss(f"{key}={value} at step {c.step} (frame {c.frame})")
-                    sums[key] = sums.get(key, 0.0) + value
-                    counts[key] = counts.get(key, 0) + 1
+                    ep.sums[key] = ep.sums.get(key, 0.0) + value
+                    ep.counts[key] = ep.counts.get(key, 0) + 1
+            if self.stop.requested and not done:
+                ep.seconds += time.perf_counter() - start
+                return False
+        self.episode = None
         c.episode += 1
-        fps = (c.frame - start_frame) / max(time.perf_counter() - start, 1e-9)
+        fps = (c.frame - ep.start_frame) / max(ep.seconds + time.perf_counter() - start, 1e-9)
         row = {
             "frame": c.frame,
             "step": c.step,
             "episode": c.episode,
-            "episode_return": ep_return,
+            "episode_return": ep.ret,
             "fps": fps,
         }
-        row |= {k: sums[k] / counts[k] for k in sums}
+        row |= {k: ep.sums[k] / ep.counts[k] for k in ep.sums}
         self._append_train_row(row)
-        self.bar.update(c.frame - start_frame)
+        self.bar.update(c.frame - self.bar.n)
         self.bar.set_postfix(fps=f"{fps:.0f}", eval=self._last_eval_text())
         if self.writer:
             for key, value in row.items():
                 if key not in ("frame", "step", "episode"):
                     self.writer.add_scalar(f"train/{key}", value, c.frame)
+        return True
 
     def _append_train_row(self, row: dict) -> None:
         self.folder.append_train(self.train_columns, row)

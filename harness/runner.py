@@ -215,7 +215,7 @@ def expand(
                     path = store.run_dir(out, algo, task, seed, variant)
                     if path in runs:
                         continue
-                    store.check_compatible(path, cfg.to_dict(), extend)
+                    store.check_compatible(path, cfg.to_dict(), extend, cfg.sections)
                     if not restart:
                         store.RunFolder(path).check_resumable(cfg.train.frames)
                     runs[path] = Run(cfg, path)
@@ -242,7 +242,7 @@ def extend_budgets(runs: list[Run]) -> list[Run]:
                     "extend it once that process has stopped"
                 ) from None
         for run in todo:
-            store.extend_budget(run.path, run.config.to_dict())
+            store.extend_budget(run.path, run.config.to_dict(), run.config.sections)
     return todo
 
 

@@ -17,9 +17,18 @@ os.environ.setdefault("MUJOCO_GL", "egl")  # before dm_control picks its rendere
 import gymnasium as gym  # noqa: E402
 import numpy as np  # noqa: E402
 from dm_control import mujoco, suite  # noqa: E402
+from mujoco import mj_forward, mj_getState, mj_setState, mj_stateSize, mjtState  # noqa: E402
 
 from tasks.rng import numpy_random_state, plain_random_state  # noqa: E402
 from tasks.spec import TaskSpec  # noqa: E402
+
+EPISODE_MODEL_FIELDS = ("geom_pos", "dof_damping", "site_rgba")
+"""The model arrays the tasks set when an episode starts: reacher's and fish's target
+positions, finger's hinge damping and site colours (tests/test_checkpoint.py checks that no
+task of the table changes any other)."""
+INTEGRATION = mjtState.mjSTATE_INTEGRATION
+"""MuJoCo's full integration state: time, qpos, qvel, act, warm start, controls, applied
+forces, mocap and equality states; what `mj_step` reads."""
 
 
 class DMCEnv(gym.Env):
@@ -64,6 +73,49 @@ class DMCEnv(gym.Env):
 
     def set_rng_state(self, state: tuple) -> None:
         self._env.task.random.set_state(numpy_random_state(state))
+
+    # -- the episode in progress, saved in a checkpoint taken mid-episode
+    def get_state(self) -> dict:
+        """Everything the rest of the episode depends on but the task's RNG (`get_rng_state`),
+        as numpy arrays and plain values: MuJoCo's integration state, the model arrays the task
+        set at reset, dm_control's step counter, the frame stack and the frame count."""
+        model, data = self._env.physics.model.ptr, self._env.physics.data.ptr
+        physics = np.empty(mj_stateSize(model, INTEGRATION), dtype=np.float64)
+        mj_getState(model, data, physics, INTEGRATION)
+        return {
+            "physics": physics,
+            "model": {name: getattr(model, name).copy() for name in EPISODE_MODEL_FIELDS},
+            "control_steps": int(self._env._step_count),
+            "reset_next_step": bool(self._env._reset_next_step),
+            "frames": self._steps,
+            "stack": np.stack(self._frames),
+        }
+
+    def set_state(self, state: dict) -> None:
+        """The inverse of `get_state`, on an environment of the same task: the episode goes on
+        from there exactly as it would have."""
+        model, data = self._env.physics.model.ptr, self._env.physics.data.ptr
+        physics = np.asarray(state["physics"], dtype=np.float64)
+        size = mj_stateSize(model, INTEGRATION)
+        if physics.shape != (size,):
+            raise ValueError(
+                f"physics state of shape {physics.shape}; {self.spec_.id} needs ({size},)"
+            )
+        stack = np.asarray(state["stack"], dtype=np.uint8)
+        frames = (self.frame_stack, len(self.cameras), 3, self.render_size, self.render_size)
+        if stack.shape != frames:
+            raise ValueError(f"frame stack of shape {stack.shape}; this environment needs {frames}")
+        for name in EPISODE_MODEL_FIELDS:
+            getattr(model, name)[:] = state["model"][name]
+        mj_setState(model, data, physics, INTEGRATION)
+        # The fields derived from the state (positions, contacts, sensors), as the last
+        # step's mj_step1 left them.
+        mj_forward(model, data)
+        self._env._step_count = state["control_steps"]
+        self._env._reset_next_step = state["reset_next_step"]
+        self._steps = state["frames"]
+        self._frames.clear()
+        self._frames.extend(stack)
 
     def _render(self) -> np.ndarray:
         size = self.render_size

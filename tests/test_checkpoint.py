@@ -15,8 +15,9 @@ from algorithms import ALGORITHMS
 from algorithms.common.replay import Replay
 from harness.config import resolve
 from harness.errors import UserError
-from harness.loop import _rng_state, _set_rng_state, default_agent_factory, train
-from tasks import make_env
+from harness.loop import _arrays, _plain, _rng_state, _set_rng_state, default_agent_factory, train
+from tasks import TASKS, make_env
+from tasks.dmc import EPISODE_MODEL_FIELDS
 from tasks.rng import numpy_random_state
 
 TASK = "dmc/cartpole-swingup"
@@ -196,6 +197,63 @@ def test_the_task_rng_round_trips_bit_exactly(tmp_path):
         np.testing.assert_array_equal(env.physics.data.qpos, expected)
     finally:
         env.close()
+
+
+@pytest.mark.parametrize("task", ["dmc/cartpole-swingup", "dmc/reacher-easy", "dmc/finger-spin"])
+def test_an_episode_in_progress_goes_on_exactly_in_a_fresh_environment(tmp_path, task):
+    # reacher places its target and finger sets its damping when an episode starts; episodes
+    # of 40 agent steps (action repeat 25) keep it to seconds.
+    def make(seed):
+        return make_env(task, seed=seed, render_size=16, frame_stack=3, action_repeat=25)
+
+    env, fresh = make(0), make(1)
+    try:
+        actions = np.random.default_rng(0).uniform(-1, 1, (40, *env.action_space.shape))
+        env.reset()
+        for action in actions[:13]:
+            env.step(action)
+        state = _plain(env.get_state())
+        assert not_plain(state) == []
+        fresh.set_state(_arrays(reload(state, tmp_path / "episode.pt")))
+        fresh.set_rng_state(env.get_rng_state())
+        for t, action in enumerate(actions[13:], 13):
+            expected, got = env.step(action), fresh.step(action)
+            np.testing.assert_array_equal(got[0], expected[0], err_msg=f"step {t}")
+            assert got[1:] == expected[1:], f"step {t}"
+            if expected[3]:
+                break
+        assert expected[3] and expected[4]["frames"] == 1000  # to the episode's end
+        other = make_env("dmc/walker-walk", seed=0, render_size=16, frame_stack=3)
+        with pytest.raises(ValueError, match=r"physics state of shape \(\d+,\); dmc/walker-walk"):
+            other.set_state(_arrays(state))
+        other.close()
+    finally:
+        env.close()
+        fresh.close()
+
+
+def test_every_task_changes_only_the_saved_model_arrays_when_an_episode_starts():
+    """A fresh environment takes a mid-episode state without a reset: what a reset sets in the
+    model must be in the state (`EPISODE_MODEL_FIELDS`)."""
+
+    def model_arrays(env):
+        model = env.physics.model.ptr
+        names = [n for n in dir(model) if not n.startswith("_")]
+        return {n: getattr(model, n).copy() for n in names if type(getattr(model, n)) is np.ndarray}
+
+    changed = set()
+    for task in TASKS:
+        env = make_env(task, seed=0, render_size=16, frame_stack=1)
+        try:
+            built = model_arrays(env)
+            for seed in (1, 2):
+                env.reset(seed=seed)
+                now = model_arrays(env)
+                changed |= {n for n in built if not np.array_equal(built[n], now[n])}
+        finally:
+            env.close()
+    assert changed <= set(EPISODE_MODEL_FIELDS), changed
+    assert changed == {"geom_pos", "dof_damping", "site_rgba"}  # the list has no dead entries
 
 
 # -- a checkpoint that would run code

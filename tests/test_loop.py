@@ -6,9 +6,10 @@ import json
 import gymnasium as gym
 import numpy as np
 import pytest
+import torch
 
 from harness.config import resolve
-from harness.loop import NonFiniteLoss, train
+from harness.loop import NonFiniteLoss, StopRequest, default_agent_factory, train
 from tasks.rng import numpy_random_state, plain_random_state
 
 
@@ -28,6 +29,12 @@ class FakeEnv:
 
     def set_rng_state(self, state):
         self.rng.set_state(numpy_random_state(state))
+
+    def get_state(self):
+        return {"t": self.t}
+
+    def set_state(self, state):
+        self.t = state["t"]
 
     @property
     def last_frame(self):
@@ -194,9 +201,139 @@ def test_tensorboard_logs_on_request(tmp_path):
     assert "train/loss" in acc.Tags()["scalars"]
 
 
+def test_a_resumed_run_keeps_the_evaluation_logged_at_its_checkpoint(tmp_path):
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    def go(agent):
+        train(
+            config(),
+            tmp_path,
+            device="cpu",
+            progress=False,
+            tensorboard=True,
+            make_env_fn=FakeEnv,
+            make_agent_fn=lambda *a: agent,
+        )
+
+    with pytest.raises(RuntimeError, match="simulated crash"):
+        go(FakeAgent(fail_at=300))  # in the third episode, after the checkpoint at 2000
+    go(FakeAgent())
+    acc = EventAccumulator(str(tmp_path / "tensorboard"))
+    acc.Reload()
+    # The evaluation at 2000 was logged before the checkpoint the run resumed from: it stays,
+    # once; the crashed episode's train scalars past 2000 are purged and logged again.
+    assert [e.step for e in acc.Scalars("eval/return")] == [0, 1000, 2000, 3000, 4000]
+    assert [e.step for e in acc.Scalars("train/loss")] == [1000, 2000, 3000, 4000]
+
+
 def test_a_locked_run_folder_is_refused(tmp_path):
     from harness.store import RunBusy, RunLock
 
     with RunLock(tmp_path), pytest.raises(RunBusy, match="another process"):
         run(config(), tmp_path, FakeAgent())
     assert not (tmp_path / "eval.csv").exists()
+
+
+# -- a stop request (the Slurm executor's preemption signal) and the run resumed after it
+
+CURVE = ("frame", "step", "episode", "episode_return", "loss", "seen_reward")
+"""train.csv's columns that do not depend on the wall clock (fps does)."""
+
+
+def train_curve(path):
+    return [{k: r[k] for k in CURVE if k in r} for r in rows(path / "train.csv")]
+
+
+class StoppingEnv(FakeEnv):
+    """A FakeEnv that makes the stop request inside its `at`-th step, as a signal would."""
+
+    def __init__(self, cfg, seed, stop, at):
+        super().__init__(cfg, seed)
+        self.stop, self.at, self.steps = stop, at, 0
+
+    def step(self, action):
+        self.steps += 1
+        if self.steps == self.at:
+            self.stop.set()
+        return super().step(action)
+
+
+@pytest.mark.parametrize(
+    "train_step, eval_step, frame",
+    [
+        (37, None, 296),  # in the seed steps of the first episode
+        (333, None, 2664),  # in the third episode, among the updates
+        (250, None, 2000),  # in the second episode's last step: saved after the evaluation
+        (None, 300, 1000),  # in the evaluation at frame 1000: it finishes and is saved
+    ],
+)
+def test_a_stop_request_saves_at_the_next_step_and_the_resumed_run_is_identical(
+    tmp_path, train_step, eval_step, frame
+):
+    reference = tmp_path / "reference"
+    run(config(), reference, FakeAgent())
+    stop = StopRequest()
+
+    def make_env(cfg, seed):
+        return StoppingEnv(cfg, seed, stop, train_step if seed == cfg.seed else eval_step)
+
+    stopped = tmp_path / "stopped"
+    result = train(
+        config(),
+        stopped,
+        device="cpu",
+        progress=False,
+        make_env_fn=make_env,
+        make_agent_fn=lambda *a: FakeAgent(),
+        stop=stop,
+    )
+    assert result == "stopped"
+    assert 0 <= frame - stop.frame <= 8  # at most the agent step (8 frames) it interrupted
+    ckpt = torch.load(stopped / "checkpoint.pt", weights_only=True)
+    assert ckpt["counters"]["frame"] == frame
+    assert (ckpt["episode"] is None) == (frame % 1000 == 0)  # an episode in progress is kept
+    status = json.loads((stopped / "status.json").read_text())
+    assert status["state"] == "running" and status["frames_done"] == frame
+    written = rows(stopped / "train.csv") if (stopped / "train.csv").exists() else []
+    assert len(written) == frame // 1000  # whole episodes only
+
+    resumed = FakeAgent()
+    assert run(config(), stopped, resumed) == "done"
+    assert resumed.updates == 4000 // 8 - 100
+    assert rows(stopped / "eval.csv") == rows(reference / "eval.csv")
+    assert train_curve(stopped) == train_curve(reference)
+
+
+def test_a_real_dmc_run_stopped_mid_episode_resumes_it_exactly(tmp_path):
+    # The debug preset with episodes of 10 agent steps (action repeat 100): seconds a run.
+    sets = {"action_repeat": "100", "seed_steps": "4", "eval_every_frames": "1000"}
+    cfg = resolve("drq", "dmc/cartpole-swingup", 0, "debug", 2000, sets)
+    stop = StopRequest()
+
+    def stopping_agent(*args):
+        agent = default_agent_factory(*args)
+        update = agent.update
+
+        def update_then_stop(replay, step):
+            if step == 15:  # the middle of the second episode
+                stop.set()
+            return update(replay, step)
+
+        agent.update = update_then_stop
+        return agent
+
+    threads = torch.get_num_threads()
+    cpu = dict(device="cpu", threads=1, progress=False)
+    try:
+        train(cfg, tmp_path / "reference", **cpu)
+        stopped = tmp_path / "stopped"
+        assert train(cfg, stopped, make_agent_fn=stopping_agent, stop=stop, **cpu) == "stopped"
+        ckpt = torch.load(stopped / "checkpoint.pt", weights_only=True)
+        assert ckpt["counters"]["step"] == 15 and stop.frame == 1500
+        assert ckpt["episode"]["env"]["frames"] == 500 and ckpt["episode"]["start_frame"] == 1000
+        assert ckpt["replay"]["open"] and len(ckpt["replay"]["episodes"]) == 2
+        assert train(cfg, stopped, **cpu) == "done"
+    finally:
+        torch.set_num_threads(threads)
+    assert rows(stopped / "eval.csv") == rows(tmp_path / "reference" / "eval.csv")
+    assert train_curve(stopped) == train_curve(tmp_path / "reference")

@@ -174,18 +174,47 @@ def test_slurm_executor_without_slurm_is_one_clear_error(monkeypatch, tmp_path):
         )
 
 
-def test_a_slurm_job_that_vanished_marks_its_run_failed(monkeypatch, tmp_path, capsys):
-    from harness.executors.common import Counts
+def test_a_slurm_job_that_vanished_without_a_word_leaves_its_run_lost(
+    monkeypatch, tmp_path, capsys
+):
+    from harness.executors.common import Counts, summary_line
     from harness.runner import expand
 
     (run,) = expand(["drq"], ["dmc/cartpole-swingup"], None, 1, "debug", tmp_path)
-    write(run.path / "status.json", status("running", 1000))  # then the job was cancelled
+    write(run.path / "config.json", run.config.to_dict())
+    write(run.path / "status.json", status("running", 1000))  # then the job was killed
+    write(run.path / "job.json", {"executor": "slurm", "job_id": "9_0", "attempts": []})
     monkeypatch.setattr(slurm, "active_jobs", lambda: {})
     counts = Counts()
     log = str(tmp_path / ".submitit" / "9_0" / "9_0_0_log.out")
     slurm._wait({run.path: (run, "9_0", log)}, tmp_path, 0.01, counts)
-    assert (counts.done, counts.failed) == (0, 1)
+    assert (counts.done, counts.failed, counts.lost) == (0, 0, 1)
+    assert summary_line(counts, 1) == "0 of 1 runs done, 0 failed, 1 lost (rerun to resume)"
+    assert json.loads((run.path / "status.json").read_text())["state"] == "running"  # resumable
+    assert (
+        "lost: drq dmc/cartpole-swingup seed 0 (job 9_0): Slurm no longer knows job 9_0; "
+        "rerun `harness run` to resume"
+    ) in capsys.readouterr().out
+
+
+def test_a_slurm_job_that_submitit_ended_with_an_error_fails_its_run(monkeypatch, tmp_path):
+    from submitit.core.utils import JobPaths, cloudpickle_dump
+
+    from harness.executors.common import Counts
+    from harness.runner import expand
+
+    (run,) = expand(["drq"], ["dmc/cartpole-swingup"], None, 1, "debug", tmp_path)
+    write(run.path / "status.json", status("running", 1000))
+    paths = JobPaths(tmp_path / ".submitit" / "%j", job_id="9_0")
+    paths.result_pickle.parent.mkdir(parents=True)
+    because = "UncompletedJobError: Job not requeued because: timed-out too many times."
+    cloudpickle_dump(
+        ("error", f"Traceback (most recent call last):\n{because}\n"), paths.result_pickle
+    )
+    monkeypatch.setattr(slurm, "active_jobs", lambda: {})
+    counts = Counts()
+    slurm._wait({run.path: (run, "9_0", str(paths.stdout))}, tmp_path, 0.01, counts)
+    assert (counts.failed, counts.lost) == (1, 0)
     saved = json.loads((run.path / "status.json").read_text())
-    assert saved["state"] == "failed" and saved["log"] == log
-    assert saved["error"].startswith("Slurm job 9_0 ended without finishing the run")
-    assert "failed: drq dmc/cartpole-swingup seed 0 (job 9_0)" in capsys.readouterr().out
+    assert saved["state"] == "failed" and saved["log"] == str(paths.stdout)
+    assert saved["error"] == f"Slurm job 9_0 ended without finishing the run ({because})"

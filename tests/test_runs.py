@@ -235,3 +235,35 @@ def test_extend_refuses_other_differences_and_off_schedule_budgets(cli, tmp_path
     proc = cli(*_debug(tmp_path, "--frames", "2000", "--extend", *every, "--set", "batch_size=4"))
     assert proc.returncode == 2 and "different config" in proc.stderr
     assert files(run) == before
+
+
+def test_curves_without_a_checkpoint_are_refused_then_restarted_aside(reference, cli, tmp_path):
+    import shutil
+
+    src = reference[0] / "drq" / "dmc" / "cartpole-swingup" / "seed_0"
+    out = tmp_path / "out"
+    run = out / "drq" / "dmc" / "cartpole-swingup" / "seed_0"
+    shutil.copytree(src, run)
+    (run / "checkpoint.pt").unlink()
+    base = ("run", "--algo", "drq", "--task", TASK, "--preset", "debug", "--out", str(out))
+    # A finished run whose checkpoint is gone cannot be extended: its curves would be lost.
+    before = files(run)
+    proc = cli(*base, "--frames", "3000", "--extend")
+    assert proc.returncode == 2 and len(proc.stderr.strip().splitlines()) == 1
+    assert "no checkpoint.pt" in proc.stderr and "--restart" in proc.stderr
+    assert files(run) == before  # config.json was not extended either
+    # Nor can an unfinished one be resumed.
+    status = json.loads((run / "status.json").read_text()) | {"state": "running"}
+    (run / "status.json").write_text(json.dumps(status))
+    before = files(run)
+    proc = cli(*base)
+    assert proc.returncode == 2 and "--restart" in proc.stderr
+    assert files(run) == before
+    # --restart moves every file aside, unchanged, and trains the run again from frame 0.
+    proc = cli(*base, "--restart", "--threads", "1", check=True)
+    (aside,) = run.glob(".restart-*")
+    assert {p.name: p.read_bytes() for p in aside.iterdir()} == {
+        k: v for k, v in before.items() if k != "run.log"
+    }
+    assert eval_rows(run) == eval_rows(src)  # the same seed gives the same run again
+    assert json.loads((run / "status.json").read_text())["state"] == "done"

@@ -22,7 +22,7 @@ from harness.aggregate.compare import render_markdown as compare_markdown
 from harness.aggregate.output import write_text
 from harness.aggregate.results import Problem, Results, Run, load_results
 from harness.aggregate.table import FORMATS, RENDERERS, build_tables
-from harness.errors import UserError, check_folder
+from harness.errors import UserError, WriteError, check_folder
 
 # The figure, statistics and report modules load matplotlib and rliable (about 1.5 s), so
 # their handlers import them when they run, not when the harness CLI registers its commands.
@@ -287,7 +287,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         return args.func(args)
-    except UserError as err:
+    except (UserError, WriteError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
 

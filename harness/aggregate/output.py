@@ -11,6 +11,8 @@ from pathlib import Path
 
 from matplotlib.figure import Figure
 
+from harness.errors import WriteError
+
 FIGURE_FORMATS = ("png", "pdf")
 
 
@@ -21,14 +23,21 @@ def _umask() -> int:
 
 
 def write_bytes(path: Path, data: bytes) -> Path:
-    """Write `data` to `path` through a temporary file in the same folder and os.replace."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    handle, temp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    """Write `data` to `path` through a temporary file in the same folder and os.replace; a
+    failed write (an unwritable folder, a full disk) raises WriteError naming `path`."""
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        handle, temp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    except OSError as err:
+        raise WriteError(err.errno, f"cannot write {path}: {err.strerror or err}") from None
     try:
         with os.fdopen(handle, "wb") as file:
             file.write(data)
         os.chmod(temp, 0o666 & ~_umask())
         os.replace(temp, path)
+    except OSError as err:
+        Path(temp).unlink(missing_ok=True)
+        raise WriteError(err.errno, f"cannot write {path}: {err.strerror or err}") from None
     except BaseException:
         Path(temp).unlink(missing_ok=True)
         raise

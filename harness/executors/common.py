@@ -10,7 +10,10 @@ from pathlib import Path
 from harness import store
 from harness.runner import Run
 
-OUTCOMES = ("done", "failed", "busy", "interrupted")
+OUTCOMES = ("done", "failed", "busy", "stopped", "lost", "interrupted")
+"""How an attempt at a run ends: `stopped` after a stop request (a checkpoint to resume
+from), `lost` when its Slurm job left the queue without a word, `interrupted` by a signal or
+Ctrl-C that ended the process."""
 
 
 @dataclass
@@ -20,6 +23,8 @@ class Counts:
     done: int = 0
     failed: int = 0
     busy: int = 0
+    lost: int = 0
+    """Slurm runs whose job left the queue without finishing or failing (resumable)."""
     failures: list[tuple[Path, str, str | None]] = field(default_factory=list)
     """(run folder, error, log path) per failed run."""
     peak: int = 0
@@ -30,6 +35,8 @@ class Counts:
             self.done += 1
         elif outcome == "busy":
             self.busy += 1
+        elif outcome == "lost":
+            self.lost += 1
         else:
             self.failed += 1
             self.failures.append((run.path, error or "unknown error", str(log) if log else None))
@@ -37,7 +44,8 @@ class Counts:
 
 def summary_line(counts: Counts, total: int, extra: str = "") -> str:
     busy = f", {counts.busy} skipped (in use by another process)" if counts.busy else ""
-    return f"{counts.done} of {total} runs done, {counts.failed} failed{busy}{extra}"
+    lost = f", {counts.lost} lost (rerun to resume)" if counts.lost else ""
+    return f"{counts.done} of {total} runs done, {counts.failed} failed{lost}{busy}{extra}"
 
 
 def train_run(
@@ -49,11 +57,14 @@ def train_run(
     restart: int = 0,
     **train_kwargs,
 ) -> tuple[str, str | None]:
-    """Trains `run`; returns ("done" | "failed" | "busy", the error of a failed run).
+    """Trains `run`; returns ("done" | "stopped" | "failed" | "busy", the error of a failed
+    run); "stopped": a `stop` request in train_kwargs was taken, after a checkpoint.
 
     The attempt is recorded in job.json; an exception is recorded as the run's failure
     (status.json, error.log) and does not escape, so the other runs go on. SystemExit and
-    KeyboardInterrupt (a requeue, Ctrl-C) pass through and leave the run resumable."""
+    KeyboardInterrupt (a requeue, Ctrl-C) pass through and leave the run resumable, and so
+    does a StoreWriteError (a full disk, a read-only folder), recorded as far as the folder
+    takes it: the runs after this one could not be written either."""
     from harness.loop import train
 
     folder = store.RunFolder(run.path)
@@ -62,12 +73,11 @@ def train_run(
             pass
     except store.RunBusy:
         return "busy", None
-    folder.path.mkdir(parents=True, exist_ok=True)
+    store.make_folder(folder.path)
     folder.begin_attempt(executor, log, job_id, restart)
     outcome, error = "interrupted", None
     try:
-        train(run.config, folder.path, **train_kwargs)
-        outcome = "done"
+        outcome = train(run.config, folder.path, **train_kwargs)
     except store.RunBusy:
         outcome = "busy"
     except Exception as err:
@@ -76,6 +86,8 @@ def train_run(
         if executor != "inline":  # the traceback goes to the run's log
             print(trace, file=sys.stderr, flush=True)
         folder.mark_failed(error, log or folder.error_file, trace)
+        if isinstance(err, store.StoreWriteError):
+            raise
     finally:
         try:
             folder.end_attempt(outcome, error)

@@ -1,16 +1,30 @@
 """The Slurm executor: one submitit job array per sweep, preemption-safe.
 
-Each array task trains one run. The submitted callable is a `submitit.helpers.Checkpointable`:
-on preemption or time-out Slurm signals the job (USR2, 90 s ahead), submitit calls our
-`checkpoint()`, which resubmits the same run, and requeues the job; the restarted job calls
-`train()` again, which resumes from the run's `checkpoint.pt` (written after every
-evaluation, so at most one evaluation interval is trained twice). A job requeued from outside
-(`scontrol requeue`, a node failure) restarts the same way.
+Each array task trains one run. The submitted callable is a `submitit.helpers.Checkpointable`.
+Before a preemption or the time limit Slurm sends USR2 (`--signal=USR2@90`, 90 s ahead).
+submitit's own handler would call our `checkpoint()` and requeue the job (`scontrol requeue`,
+then exit) right inside the signal handler, wherever the training was interrupted, with nothing
+saved since the last evaluation. So `SlurmRun` keeps that handler aside and installs one that
+only sets a `harness.loop.StopRequest`: the loop takes it after the agent step in progress,
+saves a checkpoint that also keeps the episode in progress, and `train()` returns "stopped";
+only then, from the main thread, is submitit's handler called to do what it does (call
+`checkpoint()`, count the time-out against `max_timeouts`, requeue, exit). submitit stays the
+one owner of the time-out count and the requeue; the requeued job calls `train()` again,
+which goes on from that checkpoint exactly, so nothing is trained twice. Should the loop not
+reach the end of its step before the kill (an evaluation or a checkpoint of more than 90 s),
+the job dies as before and resumes from the last checkpoint. A job requeued from outside
+(`scontrol requeue`, a node failure) gets no USR2: it resumes from the checkpoint written
+after the last evaluation, so up to one evaluation interval is trained twice.
 
-Logs live in the sweep folder: `DIR/.submitit/<job id>/`. The job id and log path of every
-submitted run go to `DIR/.harness/runs.json` (and, once the job starts, to the run's
-`job.json`), so `harness status` can point at them and a rerun of `harness run` waits for
-runs that are still queued instead of submitting them again.
+A job that leaves the queue without finishing its run or recording a failure (`scancel`, a
+kill, a lost node) leaves the run `lost`: so says the waiting `harness run`, and `harness
+status` (store.RunFolder.record); running `harness run` again resubmits and resumes it.
+
+Logs live in the sweep folder: `DIR/.submitit/<job id>/`, stdout and stderr in one
+`<job id>_0_log.out` per task. The job id and log path of every submitted run go to
+`DIR/.harness/runs.json` (and, once the job starts, to the run's `job.json`), so `harness
+status` can point at them and a rerun of `harness run` waits for runs that are still queued
+instead of submitting them again.
 
 Settings, lowest precedence first: the defaults below, `--slurm-config FILE` (JSON or TOML,
 top-level keys or a [slurm] table), the command-line options.
@@ -24,6 +38,7 @@ import io
 import json
 import os
 import shutil
+import signal
 import subprocess
 import sys
 import time
@@ -134,26 +149,44 @@ class SlurmRun(submitit.helpers.Checkpointable):
         self.train_kwargs = train_kwargs
 
     def __call__(self, spec: dict) -> str:
+        from harness.loop import StopRequest  # torch: only where a run trains
+
         env = submitit.JobEnvironment()
         restart = int(os.environ.get("SLURM_RESTART_COUNT", "0"))
         log = env.paths.stdout
         print(f"=== {now()}: {spec['path']} (job {env.job_id}, restart {restart})", flush=True)
+        # submitit's handler of the preemption signal requeues the job from inside the handler;
+        # ours asks the loop to stop at its next step, and submitit's runs after the save.
+        signum = getattr(signal, f"SIG{env.USR_SIG}")
+        requeue = signal.getsignal(signum)
+        stop = StopRequest()
+        signal.signal(signum, lambda *_: stop.set())
         outcome, error = run_spec(
             spec,
             executor="slurm",
             log=str(log),
             job_id=env.job_id,
             restart=restart,
+            stop=stop,
             **self.train_kwargs,
         )
+        if outcome == "stopped":
+            saved = store.RunFolder(spec["path"]).status().get("frames_done")
+            print(
+                f"=== {now()}: SIG{env.USR_SIG} at frame {stop.frame}; checkpoint at frame {saved}",
+                flush=True,
+            )
+            if not callable(requeue):
+                raise RuntimeError(f"no submitit handler of SIG{env.USR_SIG} to requeue the job")
+            requeue(signum, None)  # checkpoint() below, then `scontrol requeue` and exit
         print(f"=== {now()}: {outcome}", flush=True)
         if outcome == "failed":
             raise RuntimeError(f"{spec['path']}: {error}")  # the job ends FAILED in Slurm
         return outcome
 
     def checkpoint(self, spec: dict) -> submitit.helpers.DelayedSubmission:
-        # Called on preemption or time-out. The run's state is its checkpoint.pt, so the
-        # resubmission is the same call: train() resumes from there.
+        # Called by submitit's handler on preemption or time-out, after the loop saved its
+        # checkpoint.pt: the resubmission is the same call, and train() resumes from there.
         print(f"=== {now()}: preempted or timed out; requeueing {spec['path']}", flush=True)
         return submitit.helpers.DelayedSubmission(self, spec)
 
@@ -251,6 +284,7 @@ def _submit(todo, out, settings, device, threads, tensorboard) -> list:
         "timeout_min": settings["time"],
         "cpus_per_task": cpus,
         "slurm_array_parallelism": settings["array_parallelism"],
+        "slurm_stderr_to_stdout": True,  # tracebacks next to the lines before them
     }
     if gpus:
         params["gpus_per_node"] = gpus
@@ -322,7 +356,8 @@ def _wait(waiting: dict, out: Path, poll: float, counts: Counts) -> None:
 
 
 def _finish(run: Run, job_id: str, log: str | None, out: Path) -> tuple[str, str | None]:
-    """The outcome of a run whose job has left the queue."""
+    """The outcome of a run whose job has left the queue: done, failed (recorded by the run,
+    or by submitit's result, which this records), busy, or lost (nothing said why)."""
     folder = store.RunFolder(run.path)
     status = folder.status()
     if folder.is_done():
@@ -333,16 +368,17 @@ def _finish(run: Run, job_id: str, log: str | None, out: Path) -> tuple[str, str
     mine = [a for a in job.get("attempts", []) if a.get("job_id") == job_id]
     if mine and mine[-1].get("outcome") == "busy":
         return "busy", None
-    error = f"Slurm job {job_id} ended without finishing the run"
     paths = JobPaths(Path(out).resolve() / ".submitit" / "%j", job_id=job_id)
-    if paths.result_pickle.exists():
-        try:
-            kind, result = pickle_load(paths.result_pickle)
-            if kind == "error":
-                error += f" ({str(result).strip().splitlines()[-1]})"
-        except Exception:  # a half-written or foreign pickle: the log says more
-            pass
-    else:
-        error += " (cancelled, out of memory or out of time?)"
+    if not paths.result_pickle.exists():  # killed, cancelled or its node lost
+        record = folder.record({"executor": "slurm", "job_id": job_id}, known_jobs=())
+        if record.state == "lost":
+            return "lost", record.error
+    error = f"Slurm job {job_id} ended without finishing the run"
+    try:
+        kind, result = pickle_load(paths.result_pickle)
+        if kind == "error":  # e.g. submitit's "timed-out too many times"
+            error += f" ({str(result).strip().splitlines()[-1]})"
+    except Exception:  # missing, half-written or foreign: the log says more
+        pass
     folder.mark_failed(error, log)
     return "failed", error

@@ -13,7 +13,7 @@ import socket
 import sys
 
 from harness.executors.common import run_spec
-from harness.store import now
+from harness.store import StoreWriteError, now
 
 EXIT_DONE, EXIT_FAILED, EXIT_BUSY = 0, 1, 75
 
@@ -39,7 +39,11 @@ def main() -> int:
     request = json.loads(sys.stdin.read())
     spec, options = request["spec"], request["options"]
     print(f"=== {now()}: {spec['path']} on {socket.gethostname()} pid {os.getpid()}", flush=True)
-    outcome, _ = run_spec(spec, executor="local", log=options.get("log"), **options["train"])
+    try:
+        outcome, _ = run_spec(spec, executor="local", log=options.get("log"), **options["train"])
+    except StoreWriteError as err:  # recorded in the run folder as far as it takes writes
+        print(f"=== {now()}: failed: {err}", flush=True)
+        return EXIT_FAILED
     print(f"=== {now()}: {outcome}", flush=True)
     return {"done": EXIT_DONE, "busy": EXIT_BUSY}.get(outcome, EXIT_FAILED)
 

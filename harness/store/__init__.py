@@ -10,6 +10,7 @@ from harness.store.files import (
     StoreWriteError,
     atomic_write,
     csv_text,
+    make_folder,
     read_json,
     write_json,
 )
@@ -32,6 +33,7 @@ from harness.store.folder import (
     update_manifest,
 )
 from harness.store.identity import (
+    FORMAT_VERSION,
     check_compatible,
     config_differences,
     extend_budget,
@@ -41,6 +43,7 @@ from harness.store.identity import (
 __all__ = [
     "ENDED",
     "EVAL_COLUMNS",
+    "FORMAT_VERSION",
     "MANIFEST",
     "STATES",
     "TRAIN_COLUMNS",
@@ -55,6 +58,7 @@ __all__ = [
     "csv_text",
     "extend_budget",
     "find_runs",
+    "make_folder",
     "manifest_entry",
     "now",
     "provenance",

@@ -74,15 +74,18 @@ class RunLock:
         self._fd: int | None = None
 
     def __enter__(self) -> RunLock:
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
+        files.make_folder(self.path.parent)
+        fd = files.open_lock_file(self.path)
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
             os.close(fd)
             raise RunBusy(f"{self.path.parent} is being trained by another process") from None
-        os.ftruncate(fd, 0)
-        os.write(fd, f"{os.getpid()}\n".encode())
+        try:
+            os.ftruncate(fd, 0)
+            os.write(fd, f"{os.getpid()}\n".encode())
+        except OSError:
+            pass  # the pid is for people; on a full disk the lock still holds
         self._fd = fd
         return self
 
@@ -254,6 +257,10 @@ class RunFolder:
     def lock(self) -> RunLock:
         return RunLock(self.path)
 
+    def remove_stale_temporaries(self) -> None:
+        """What a killed process's atomic writes left behind; the caller holds the lock."""
+        files.remove_stale_temporaries(self.path)
+
     def write_config(self, config: dict) -> None:
         files.write_json(self.config_file, config)
 
@@ -268,12 +275,15 @@ class RunFolder:
         files.append_lines(self.train_file, files.csv_text(columns, [row], header=new))
 
     def keep_train_rows(self, rows: int) -> None:
-        """Cuts train.csv back to its header and first `rows` rows (a resume replays the rest)."""
+        """Cuts train.csv back to its header and first `rows` rows (a resume replays the rest,
+        and a kill in the middle of an append leaves part of a line); with no rows, to nothing,
+        as the header may be the part, and the next row writes it again."""
         if not self.train_file.exists():
             return
-        lines = self.train_file.read_text().splitlines(keepends=True)
-        if len(lines) > 1 + rows:
-            files.atomic_write(self.train_file, "".join(lines[: 1 + rows]))
+        text = self.train_file.read_text()
+        kept = "".join(text.splitlines(keepends=True)[: 1 + rows]) if rows else ""
+        if kept != text:
+            files.atomic_write(self.train_file, kept)
 
     def save_checkpoint(self, state: dict) -> None:
         import torch
@@ -378,7 +388,7 @@ class RunFolder:
         """Moves every file of the run but its lock and log into `.restart-<UTC time>/`."""
         stamp = dt.datetime.now(dt.timezone.utc).strftime("%Y%m%dT%H%M%SZ")
         aside = self.path / f".restart-{stamp}"
-        aside.mkdir()
+        files.make_folder(aside, exist_ok=False)
         for item in sorted(self.path.iterdir()):
             if item.name in ("run.lock", "run.log") or item.name.startswith("."):
                 continue
@@ -426,9 +436,10 @@ def update_manifest(root: Path, entries: dict[Path, dict]) -> None:
     """Merges `entries` ({run folder: fields}) into the manifest, under a lock."""
     root = Path(root)
     path = root / MANIFEST
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with open(path.parent / "runs.lock", "w") as lock:
+    files.make_folder(path.parent)
+    with os.fdopen(files.open_lock_file(path.parent / "runs.lock"), "w") as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)
+        files.remove_stale_temporaries(path.parent)
         manifest = read_manifest(root)
         for folder, fields in entries.items():
             key = str(Path(folder).resolve().relative_to(root.resolve()))
