@@ -232,18 +232,26 @@ def extend_budgets(runs: list[Run]) -> list[Run]:
         saved = store.read_json(run.path / "config.json")
         if saved and saved.get("train", {}).get("frames", 0) < run.config.train.frames:
             todo.append(run)
-    with contextlib.ExitStack() as held:
+    with _locked(todo, "--extend"):
         for run in todo:
+            store.extend_budget(run.path, run.config.to_dict(), run.config.sections)
+    return todo
+
+
+@contextlib.contextmanager
+def _locked(runs: list[Run], flag: str):
+    """Holds every run's lock, or stops the command before anything changes if another
+    process trains one of them."""
+    with contextlib.ExitStack() as held:
+        for run in runs:
             try:
                 held.enter_context(store.RunLock(run.path))
             except store.RunBusy:
                 raise UserError(
-                    f"--extend: {run.path} is being trained by another process; "
-                    "extend it once that process has stopped"
+                    f"{flag}: {run.path} is being trained by another process; "
+                    "try again once that process has stopped"
                 ) from None
-        for run in todo:
-            store.extend_budget(run.path, run.config.to_dict(), run.config.sections)
-    return todo
+        yield
 
 
 # -- what a command finds in its results folder
@@ -272,14 +280,7 @@ def restart_runs(runs: list[Run]) -> list[Run]:
     Every such run is locked first, so a run trained elsewhere stops the command before
     anything moves."""
     todo = [r for r in runs if store.RunFolder(r.path).needs_restart(r.config.train.frames)]
-    with contextlib.ExitStack() as held:
-        for run in todo:
-            try:
-                held.enter_context(store.RunLock(run.path))
-            except store.RunBusy:
-                raise UserError(
-                    f"--restart: {run.path} is being trained by another process"
-                ) from None
+    with _locked(todo, "--restart"):
         for run in todo:
             aside = store.RunFolder(run.path).move_aside()
             print(f"--restart: moved the earlier files of {run.path} to {aside}", flush=True)

@@ -22,9 +22,8 @@ from pathlib import Path
 
 import pytest
 import torch
-from test_loop import FakeAgent, FakeEnv, config
+from test_loop import FakeAgent, config, run_as_executor
 
-from harness.executors.common import train_run
 from harness.runner import Run, expand, extend_budgets, record_expansion
 from harness.store import files
 
@@ -49,16 +48,7 @@ def one_thread():
 
 
 def train(run: Run, agent: FakeAgent | None = None) -> tuple[str, str | None]:
-    agent = agent or FakeAgent()
-    return train_run(
-        run,
-        executor="inline",
-        log=None,
-        device="cpu",
-        progress=False,
-        make_env_fn=FakeEnv,
-        make_agent_fn=lambda *a: agent,
-    )
+    return run_as_executor(run.config, run.path, agent or FakeAgent())
 
 
 def killed_at(n: int, torn: float, work) -> None:

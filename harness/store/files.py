@@ -128,19 +128,8 @@ def _discard(tmp: Path) -> None:
 
 def atomic_write(path: Path, data: str | bytes) -> None:
     """Replaces `path` with `data` at once: a reader sees the old file or the new one."""
-    path = Path(path)
-    io_point("write", path)
-    tmp = _temporary(path)
-    try:
-        with open(tmp, "wb" if isinstance(data, bytes) else "w") as f:
-            f.write(data)
-            _tear(f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except OSError as err:
-        _discard(tmp)
-        raise _failed(path, err) from None
+    raw = data if isinstance(data, bytes) else data.encode()
+    atomic_save(path, lambda f: f.write(raw))
 
 
 def atomic_save(path: Path, save) -> None:
