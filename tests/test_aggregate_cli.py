@@ -3,12 +3,15 @@
 import argparse
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 from synthetic import write_run
 
 from harness.aggregate.cli import FIGURE_CHOICES, main, parse_frames, register
 from harness.errors import UserError
+
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def parser():
@@ -20,18 +23,42 @@ def parser():
 @pytest.mark.parametrize("command", ["table", "compare", "plot", "stats", "report"])
 def test_each_subcommand_is_registered_with_a_handler_and_out(command):
     args = parser().parse_args([command, "results"])
-    assert args.dir == "results" and args.out == "paper_figures" and callable(args.func)
+    assert args.dir == "results" and args.out is None and callable(args.func)
 
 
 def test_defaults():
     top = parser()
     table = top.parse_args(["table", "r"])
-    assert (table.frames, table.format) == ("100000,500000", "md")
+    assert (table.frames, table.format) == (None, "md")
     stats = top.parse_args(["stats", "r"])
-    assert (stats.frames, stats.seed, stats.reps, stats.algos) == ("500000", 0, 2000, "")
+    assert (stats.frames, stats.seed, stats.reps, stats.algos) == (None, 0, 2000, "")
     plot = top.parse_args(["plot", "r"])
     assert (plot.figure, plot.seed, plot.reps) == ("4", 0, 2000)
     assert top.parse_args(["report", "r"]).paper.endswith("paper_figures/paper_table2.csv")
+
+
+def test_every_command_writes_into_the_results_folder_by_default_never_the_checkout(
+    tmp_path, capsys, monkeypatch
+):
+    store = tmp_path / "results"
+    for algo, value in (("drq", 200.0), ("smuco", 300.0)):
+        for seed in range(2):
+            write_run(store, algo, "dmc/cheetah-run", seed, {0: [1.0], 10: [value + seed]})
+    monkeypatch.chdir(ROOT)  # where the old default, a relative paper_figures/, wrote
+    checkout_before = sorted(p.name for p in (ROOT / "paper_figures").iterdir())
+    few = ["--reps", "5"]
+    for argv in (["table"], ["compare"], ["plot", *few], ["stats", *few], ["report", *few]):
+        assert main([argv[0], str(store), *argv[1:]]) == 0
+    assert sorted(p.name for p in (ROOT / "paper_figures").iterdir()) == checkout_before
+    figures = store / "figures"
+    written = {p.name for p in figures.iterdir()}
+    assert {"table2_ours.md", "compare.md", "compare.csv", "figure4.png", "figure4.pdf"} <= written
+    assert {"stats.csv", "stats_aggregates.png", "report.html"} <= written
+    wrote = [line for line in capsys.readouterr().out.splitlines() if line.startswith("wrote ")]
+    assert wrote and all(line.startswith(f"wrote {figures}/") for line in wrote)
+    # the figures folder holds no run: reading the store again finds the same four runs
+    assert main(["table", str(store)]) == 0
+    assert "read 4 runs" in capsys.readouterr().out
 
 
 def test_figure_choices_are_the_drawable_figures_and_registering_stays_light():

@@ -101,4 +101,10 @@ def test_compare_command_writes_markdown_and_csv(tmp_path, capsys):
     assert "out of range: 4 of the paper's, 0 of ours" in printed
     assert "out of range: smuco on dmc/cheetah-run at 500000 frames: paper mean 1019" in printed
     assert "⚠ 1019 ± 107" in (tmp_path / "out/compare.md").read_text()
+    # the terminal shows the one row with a number of ours, and counts the paper's others
+    rows = [line for line in printed.splitlines() if line.startswith("| dmc/")]
+    assert len(rows) == 1
+    cells = [c.strip() for c in rows[0].strip("|").split("|")]
+    assert cells == ["dmc/cheetah-run", "SMuCo", "100k", "940 ± 76", "900", "1", "-40"]
+    assert "160 entries of the paper's have no number of ours (in compare.md)" in printed
     assert (tmp_path / "out/compare.csv").read_text().startswith("steps,task,algo,paper_mean")

@@ -135,6 +135,11 @@ def test_stats_command_writes_csv_and_figures(tmp_path, capsys):
     assert main(args) == 0
     printed = capsys.readouterr().out
     assert "statistics at 100 frames over 2 tasks" in printed and "P(smuco > drq)" in printed
+    # the metrics as a table on the terminal: drq's IQM and optimality gap (see above)
+    (drq,) = [line for line in printed.splitlines() if line.startswith("| DrQ ")]
+    cells = [c.strip() for c in drq.strip("|").split("|")]
+    assert cells[:2] == ["DrQ", "4"] and len(cells) == 6
+    assert cells[2].startswith("0.450 [") and cells[5].startswith("0.550 [")
     with open(out / "stats.csv") as file:
         rows = list(csv.DictReader(file))
     iqm = next(

@@ -7,7 +7,7 @@ import statistics
 from synthetic import write_run
 
 from harness.aggregate.cli import main
-from harness.aggregate.results import load_results
+from harness.aggregate.results import choose_frames, load_results
 from harness.aggregate.table import build_tables, render_csv, render_latex, render_markdown
 
 # episode returns per (algo, task, seed) at frame 100; frames 0 and 200 get other values
@@ -115,9 +115,71 @@ def test_table_command_writes_each_format(tmp_path, capsys):
         assert (out / f"table2_ours.{ext}").is_file()
     printed = capsys.readouterr().out
     assert "read 11 runs" in printed and "fewer seeds: smuco on dmc/walker-walk" in printed
+    # every cell is on the terminal, in the row of its task, whatever the file's format
+    for task in ("dmc/cheetah-run", "dmc/walker-walk"):
+        (row,) = {line for line in printed.splitlines() if line.startswith(f"| {task} ")}
+        cells = [c.strip() for c in row.strip("|").split("|")]
+        assert len(cells) == 3
+        for algo, cell in zip(("drq", "smuco"), cells[1:]):
+            scores = seed_scores((algo, task))
+            text = f"{statistics.mean(scores):.0f} ± {statistics.stdev(scores):.0f}"
+            assert cell.strip("*").removesuffix(" (n=2)") == text
     assert "## Scores at 100 frames" in (out / "table2_ours.md").read_text()
     assert sorted(p.name for p in out.iterdir()) == [
         "table2_ours.csv",
         "table2_ours.md",
         "table2_ours.tex",
     ]
+
+
+def short_store(root):
+    """Runs that stop at 10k frames (one SMuCo seed at 15k): neither 100k nor 500k is reached."""
+    for algo, base in (("drq", 80.0), ("smuco", 90.0)):
+        for seed in range(2):
+            evaluations = {f: [base + f / 100 + seed] * 2 for f in (0, 5000, 10000)}
+            if algo == "smuco" and seed == 1:
+                evaluations[15000] = [300.0, 310.0]
+            write_run(root, algo, "dmc/cartpole-swingup", seed, evaluations, eval_every=5000)
+    return root
+
+
+def test_short_runs_get_the_last_evaluation_every_run_shares_said_in_the_caption(tmp_path, capsys):
+    store = short_store(tmp_path / "results")
+    assert main(["table", str(store)]) == 0
+    printed = capsys.readouterr().out
+    note = (
+        "Scores at 10k frames, the last evaluation every run reached; "
+        "the paper reports 100k and 500k."
+    )
+    written = (store / "figures" / "table2_ours.md").read_text()
+    assert written.count("## Scores at") == 1 and "## Scores at 10k frames" in written
+    assert note in written and note in printed
+    # 10k: each algorithm's two seeds (80+100, 81+100 and 90+100, 91+100), no 15k value
+    assert "| dmc/cartpole-swingup | 180 ± 1 | **190 ± 1** |" in written
+    assert "| dmc/cartpole-swingup |" in printed and "**190 ± 1**" in printed
+    assert "no problems found" in printed  # nothing asked for that the runs lack
+
+    # an explicit --frames is kept as given, with its problem lines
+    assert main(["table", str(store), "--frames", "100k,15k"]) == 0
+    printed = capsys.readouterr().out
+    assert "no score: 100000 frames: no run has a score" in printed
+    assert "no score: drq on dmc/cartpole-swingup at 15000 frames" in printed
+    written = (store / "figures" / "table2_ours.md").read_text()
+    assert "## Scores at 100k frames" in written and "## Scores at 15k frames" in written
+    assert "the last evaluation every run reached" not in written
+
+
+def test_default_frames_are_the_papers_where_reached(tmp_path):
+    write_run(tmp_path, "drq", "dmc/cheetah-run", 0, {0: [1.0], 100_000: [5.0]})
+    write_run(tmp_path, "rad", "dmc/cheetah-run", 0, {0: [1.0], 50_000: [5.0]})
+    choice = choose_frames(load_results(tmp_path).plain)
+    assert choice.frames == [100_000]
+    assert choice.note == "; the paper also reports 500k, which no run reaches"
+    # runs whose evaluation grids share no frame: the shortest run's last evaluation
+    runs = load_results(short_store(tmp_path / "short")).plain
+    assert choose_frames(runs).frames == [10_000]
+    odd = tmp_path / "odd"
+    write_run(odd, "drq", "dmc/cheetah-run", 0, {1000: [1.0], 3000: [2.0]})
+    write_run(odd, "rad", "dmc/cheetah-run", 0, {2000: [1.0], 4000: [2.0]})
+    choice = choose_frames(load_results(odd).plain)
+    assert choice.frames == [3000] and "shortest run" in choice.note

@@ -1,9 +1,9 @@
 """The `table`, `compare`, `plot`, `stats` and `report` subcommands.
 
 `register(subparsers)` adds them to the harness CLI; each handler returns the exit code.
-Every command prints a short summary of the runs it read and one line per problem, then
-the files it wrote (always into `--out`, atomically). `python -m harness.aggregate.cli`
-runs them on their own.
+Every command prints a short summary of the runs it read, one line per problem, its table
+(table, compare, stats), then the files it wrote (always into `--out`, by default
+`DIR/figures/`, atomically). `python -m harness.aggregate.cli` runs them on their own.
 """
 
 from __future__ import annotations
@@ -19,9 +19,17 @@ from pathlib import Path
 from harness.aggregate.compare import PAPER_TABLE, compare, load_paper_table
 from harness.aggregate.compare import render_csv as compare_csv
 from harness.aggregate.compare import render_markdown as compare_markdown
+from harness.aggregate.compare import render_text as compare_text
 from harness.aggregate.output import write_text
-from harness.aggregate.results import Problem, Results, Run, load_results
-from harness.aggregate.table import FORMATS, RENDERERS, build_tables
+from harness.aggregate.results import (
+    FrameChoice,
+    Problem,
+    Results,
+    Run,
+    choose_frames,
+    load_results,
+)
+from harness.aggregate.table import FORMATS, RENDERERS, build_tables, render_text
 from harness.errors import UserError, WriteError, check_folder
 
 # The figure, statistics and report modules load matplotlib and rliable (about 1.5 s), so
@@ -33,10 +41,14 @@ FIGURE_CHOICES = ("4", "5a", "5b", "5c", "6d", "6e", "all")
 DEFAULT_REPS = 2000
 """Bootstrap replications unless --reps says otherwise."""
 
-DEFAULT_FRAMES = "100000,500000"
-"""The paper's Table 2 frame counts."""
+FRAMES_HELP = (
+    "the paper's 100k and 500k where the runs reach them, else the last evaluation frame "
+    "every run has"
+)
+"""What a command scores at when --frames is not given (`results.choose_frames`)."""
 
-DEFAULT_OUT = "paper_figures"
+OUT_DEFAULT = "figures"
+"""--out unless given: this folder inside the results folder DIR, never the checkout."""
 
 OUTPUT_SUFFIXES = (".md", ".csv", ".tex", ".png", ".pdf", ".html")
 """What the subcommands write; an `--out` ending in one of them was meant as a file."""
@@ -88,6 +100,11 @@ def _plain(results: Results) -> list[Run]:
     return results.plain
 
 
+def _frames(args: argparse.Namespace) -> list[int] | None:
+    """--frames parsed, or None when not given (the runs then choose)."""
+    return None if args.frames is None else parse_frames(args.frames)
+
+
 def _reps(value: int) -> int:
     if value < 1:
         raise UserError(f"--reps {value}: give a positive number of bootstrap replications")
@@ -96,10 +113,15 @@ def _reps(value: int) -> int:
 
 def run_table(args: argparse.Namespace) -> int:
     """`harness table`: our Table 2 at the given frame counts."""
-    frames = parse_frames(args.frames)
+    frames = _frames(args)
     results = _load(args)
-    blocks, problems = build_tables(_plain(results), frames)
+    runs = _plain(results)
+    choice = FrameChoice(frames) if frames is not None else choose_frames(runs)
+    blocks, problems = build_tables(runs, choice.frames, choice.note)
     _print_problems(results.problems + problems)
+    print()
+    print(render_text(blocks))
+    print()
     path = Path(args.out) / f"table2_ours.{FORMATS[args.format]}"
     write_text(path, RENDERERS[args.format](blocks))
     print(f"wrote {path}")
@@ -119,6 +141,9 @@ def run_compare(args: argparse.Namespace) -> int:
         f"{len(rows)} rows, {paired} with both numbers; out of range: "
         f"{paper_flags} of the paper's, {our_flags} of ours"
     )
+    print()
+    print(compare_text(rows))
+    print()
     out = Path(args.out)
     for path, text in (
         (out / "compare.md", compare_markdown(rows)),
@@ -158,18 +183,24 @@ def run_plot(args: argparse.Namespace) -> int:
 def run_stats(args: argparse.Namespace) -> int:
     """`harness stats`: rliable metrics, profiles, improvement and IQM curve."""
     from harness.aggregate.output import save_figure
-    from harness.aggregate.stats import compute_stats, stats_figures, stats_rows, summary_lines
+    from harness.aggregate.stats import compute_stats, stats_figures, stats_rows
+    from harness.aggregate.stats import render_text as stats_text
 
-    frames = parse_frames(args.frames)
-    if len(frames) != 1:
+    frames = _frames(args)
+    if frames is not None and len(frames) != 1:
         raise UserError(f"--frames {args.frames!r}: stats takes one frame count, e.g. 500000")
     algos = [a.strip() for a in args.algos.split(",")] if args.algos else None
     reps = _reps(args.reps)
     results = _load(args)
-    result, problems = compute_stats(_plain(results), frames[0], args.seed, reps, algos)
+    runs = _plain(results)
+    if frames is None:
+        chosen = [r for r in runs if algos is None or r.algo in algos]
+        frames = choose_frames(chosen).frames[-1:]
+    result, problems = compute_stats(runs, frames[0], args.seed, reps, algos)
     _print_problems(results.problems + problems)
-    for line in summary_lines(result):
-        print(line)
+    print()
+    print(stats_text(result))
+    print()
     out = Path(args.out)
     buffer = io.StringIO()
     csv.writer(buffer, lineterminator="\n").writerows(stats_rows(result))
@@ -185,7 +216,7 @@ def run_report(args: argparse.Namespace) -> int:
     """`harness report`: one self-contained HTML page."""
     from harness.aggregate.report import build_report
 
-    frames = parse_frames(args.frames)
+    frames = _frames(args)
     reps = _reps(args.reps)
     paper = load_paper_table(args.paper)
     results = _load(args)
@@ -197,10 +228,13 @@ def run_report(args: argparse.Namespace) -> int:
 
 
 def _into_out(handler: Callable[[argparse.Namespace], int]) -> Callable[..., int]:
-    """`handler`, after a check that `--out` can be the folder it writes into."""
+    """`handler`, with `--out` defaulting to DIR/figures, after a check that `--out` can be
+    the folder it writes into."""
 
     @functools.wraps(handler)
     def checked(args: argparse.Namespace) -> int:
+        if args.out is None:
+            args = argparse.Namespace(**{**vars(args), "out": str(Path(args.dir) / OUT_DEFAULT)})
         check_folder("--out", args.out, OUTPUT_SUFFIXES)
         return handler(args)
 
@@ -211,9 +245,7 @@ def _common(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "dir", metavar="DIR", help="results folder (searched for seed_*/config.json)"
     )
-    parser.add_argument(
-        "--out", default=DEFAULT_OUT, help=f"output folder (default: {DEFAULT_OUT})"
-    )
+    parser.add_argument("--out", default=None, help=f"output folder (default: DIR/{OUT_DEFAULT})")
 
 
 def _bootstrap(parser: argparse.ArgumentParser) -> None:
@@ -239,9 +271,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     table = subparsers.add_parser("table", help="the paper's Table 2 from our runs")
     _common(table)
     table.add_argument(
-        "--frames",
-        default=DEFAULT_FRAMES,
-        help=f"comma-separated frame counts, one block each (default: {DEFAULT_FRAMES})",
+        "--frames", help=f"comma-separated frame counts, one block each (default: {FRAMES_HELP})"
     )
     table.add_argument("--format", choices=tuple(FORMATS), default="md", help="default: md")
     table.set_defaults(func=_into_out(run_table))
@@ -260,7 +290,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     stats = subparsers.add_parser("stats", help="rliable aggregate statistics")
     _common(stats)
     stats.add_argument(
-        "--frames", default="500000", help="the frame count to score at (default: 500000)"
+        "--frames",
+        help=f"the frame count to score at (default: the largest of {FRAMES_HELP})",
     )
     stats.add_argument(
         "--algos", default="", help="comma-separated algorithm ids (default: all found)"
@@ -272,8 +303,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     _common(report)
     report.add_argument(
         "--frames",
-        default=DEFAULT_FRAMES,
-        help=f"table frame counts; stats use the largest (default: {DEFAULT_FRAMES})",
+        help=f"table frame counts; stats use the largest (default: {FRAMES_HELP})",
     )
     _paper(report)
     _bootstrap(report)

@@ -22,10 +22,12 @@ from harness.aggregate.results import (
     algo_name,
     algo_order,
     cells_at,
+    frame_label,
     score_problems,
     task_order,
     task_range,
 )
+from harness.aggregate.table import text_table
 from harness.errors import UserError
 
 PAPER_TABLE = Path(__file__).resolve().parents[2] / "paper_figures" / "paper_table2.csv"
@@ -159,6 +161,39 @@ def compare(runs: list[Run], paper: list[PaperEntry]) -> tuple[list[Comparison],
     if absent:
         problems.append(Problem("missing", "paper table", f"no entries for {', '.join(absent)}"))
     return rows, problems
+
+
+def split_rows(rows: list[Comparison]) -> tuple[list[Comparison], list[Comparison]]:
+    """The rows with a number of ours, and the paper's entries without one."""
+    ours = [r for r in rows if r.ours_mean is not None]
+    return ours, [r for r in rows if r.ours_mean is None and r.paper_mean is not None]
+
+
+def render_text(rows: list[Comparison]) -> str:
+    """For a terminal: the rows with a number of ours in aligned columns (⚠ marks a flagged
+    number), and how many of the paper's entries have none."""
+    ours, rest = split_rows(rows)
+    lines = []
+    if ours:
+        header = ["Task", "Algorithm", "Frames", "Paper", "Ours", "Seeds", "Ours − paper"]
+        body = [
+            [
+                row.task,
+                algo_name(row.algo),
+                frame_label(row.steps),
+                _pair(row.paper_mean, row.paper_std, row.flagged("paper")),
+                _pair(row.ours_mean, row.ours_std, row.flagged("our")),
+                str(row.ours_seeds),
+                _number(row.diff),
+            ]
+            for row in ours
+        ]
+        lines += text_table(header, body, left=2)
+    else:
+        lines.append("no number of ours at the paper's frame counts")
+    if rest:
+        lines.append(f"{len(rest)} entries of the paper's have no number of ours (in compare.md)")
+    return "\n".join(lines)
 
 
 def _number(value: float | None) -> str:

@@ -1,6 +1,8 @@
-"""One self-contained HTML page: the summary and problems, our Table 2, the comparison with
-the paper, Figures 4-6 and the rliable statistics, with every figure embedded as a PNG
-data URI so that the page opens from disk in a browser with no server.
+"""One self-contained HTML page, what the runs have first: the summary, the learning curves
+(Figure 4), our Table 2 at the frames the runs reach, the paper's numbers beside the cells we
+have (the rest folded away), the ablation Figures 5-6, the rliable statistics and the
+problems, with every figure embedded as a PNG data URI so that the page opens from disk in a
+browser with no server.
 """
 
 from __future__ import annotations
@@ -10,10 +12,17 @@ import html
 
 from matplotlib.figure import Figure
 
-from harness.aggregate.compare import Comparison, PaperEntry, compare
+from harness.aggregate.compare import Comparison, PaperEntry, compare, split_rows
 from harness.aggregate.output import figure_bytes
-from harness.aggregate.plots import ABLATIONS, FIGURES, make_figure
-from harness.aggregate.results import Problem, Results, algo_name
+from harness.aggregate.plots import ABLATIONS, make_figure
+from harness.aggregate.results import (
+    FrameChoice,
+    Problem,
+    Results,
+    algo_name,
+    choose_frames,
+    frame_label,
+)
 from harness.aggregate.stats import compute_stats, stats_figures, summary_lines
 from harness.aggregate.table import TableBlock, build_tables, caption
 from harness.errors import UserError
@@ -23,10 +32,15 @@ body { font-family: sans-serif; margin: 2em; max-width: 90em; }
 table { border-collapse: collapse; margin: 1em 0; font-size: 0.9em; }
 th, td { border: 1px solid #ccc; padding: 0.25em 0.6em; text-align: right; }
 th:first-child, td:first-child { text-align: left; }
+#compare :is(th, td):nth-child(-n+3), #compare-paper-only :is(th, td):nth-child(-n+3) {
+  text-align: left;
+}
 td.best { font-weight: bold; }
 td.flag { background: #fde2e2; }
 caption { caption-side: bottom; text-align: left; font-size: 0.85em; color: #555; }
 img { max-width: 100%; }
+details { margin: 1em 0; }
+summary { cursor: pointer; color: #333; }
 li.problem { font-family: monospace; font-size: 0.85em; }
 """
 
@@ -82,6 +96,7 @@ def _pair(mean: float | None, std: float | None) -> str:
 
 
 def _compare_html(rows: list[Comparison]) -> str:
+    """The rows that have a number of ours, beside the paper's."""
     header = (
         "<tr><th>Frames</th><th>Task</th><th>Algorithm</th><th>Paper</th><th>Ours</th>"
         "<th>Seeds</th><th>Ours − paper</th><th>Flags</th></tr>"
@@ -92,8 +107,8 @@ def _compare_html(rows: list[Comparison]) -> str:
         ours_class = ' class="flag"' if row.flagged("our") else ""
         diff = "" if row.diff is None else f"{row.diff:.0f}"
         body.append(
-            f"<tr><td>{row.steps}</td><td>{_esc(row.task)}</td><td>{_esc(algo_name(row.algo))}"
-            f"</td><td{paper_class}>{_esc(_pair(row.paper_mean, row.paper_std))}</td>"
+            f"<tr><td>{frame_label(row.steps)}</td><td>{_esc(row.task)}</td>"
+            f"<td>{_esc(algo_name(row.algo))}</td><td{paper_class}>{_esc(_pair(row.paper_mean, row.paper_std))}</td>"
             f"<td{ours_class}>{_esc(_pair(row.ours_mean, row.ours_std))}</td>"
             f"<td>{row.ours_seeds}</td><td>{diff}</td><td>{_esc('; '.join(row.flags))}</td></tr>"
         )
@@ -104,46 +119,87 @@ def _compare_html(rows: list[Comparison]) -> str:
     )
 
 
+def _paper_only_html(rows: list[Comparison]) -> str:
+    """The paper's entries with no number of ours, folded away in a <details> element."""
+    header = "<tr><th>Frames</th><th>Task</th><th>Algorithm</th><th>Paper</th><th>Flags</th></tr>"
+    body = []
+    for row in rows:
+        paper_class = ' class="flag"' if row.flagged("paper") else ""
+        body.append(
+            f"<tr><td>{frame_label(row.steps)}</td><td>{_esc(row.task)}</td>"
+            f"<td>{_esc(algo_name(row.algo))}</td><td{paper_class}>{_esc(_pair(row.paper_mean, row.paper_std))}</td>"
+            f"<td>{_esc('; '.join(row.flags))}</td></tr>"
+        )
+    return (
+        f'<details id="paper-only"><summary>The paper\'s other {len(rows)} numbers '
+        "(cells without a run of ours at that frame count)</summary>"
+        '<table id="compare-paper-only"><caption>The paper\'s mean ± standard deviation; red: '
+        f"outside the task's possible return range.</caption>{header}{''.join(body)}</table>"
+        "</details>"
+    )
+
+
+def _figure_html(
+    results: Results, figure: str, seed: int, reps: int, problems: list[Problem]
+) -> str:
+    """`figure` as an embedded image, or the sentence saying why it is not drawn."""
+    title = "Figure 4" if figure == "4" else f"Figure {figure}: {ABLATIONS[figure].title}"
+    try:
+        fig, found = make_figure(results.usable, figure, seed, reps)
+    except UserError as err:
+        return f"<p>{_esc(title)} not drawn: {_esc(err)}</p>"
+    problems += found
+    return _image(fig, title)
+
+
 def build_report(
-    results: Results, frames: list[int], paper: list[PaperEntry], seed: int, reps: int
+    results: Results, frames: list[int] | None, paper: list[PaperEntry], seed: int, reps: int
 ) -> tuple[str, list[Problem]]:
     """The HTML page and every problem met while building it.
 
-    A part that cannot be drawn (e.g. an ablation with no runs, statistics with no common
-    task) is replaced by a sentence saying why, so the report is always written.
+    The tables are at `frames`, or when None at the frames the runs reach
+    (`results.choose_frames`); the statistics at the largest of them. A part that cannot be
+    drawn (e.g. an ablation with no runs, statistics with no common task) is replaced by a
+    sentence saying why, so the report is always written.
     """
     problems = list(results.problems)
     parts = [f"<h1>smuco-bench results: {_esc(results.root)}</h1>"]
     parts += [f"<p>{_esc(line)}</p>" for line in results.summary_lines()]
     plain = results.plain
+    choice = FrameChoice(frames) if frames is not None else choose_frames(plain)
 
-    parts.append("<h2>Table 2 (ours)</h2>")
+    parts.append('<h2 id="curves">Learning curves</h2>')
+    parts.append(_figure_html(results, "4", seed, reps, problems))
+
+    parts.append('<h2 id="scores">Scores (the paper\'s Table 2 layout)</h2>')
     if plain:
-        blocks, found = build_tables(plain, frames)
+        blocks, found = build_tables(plain, choice.frames, choice.note)
         problems += found
         parts += [_table_html(b) for b in blocks]
     else:
         parts.append("<p>No runs without a variant label: no table.</p>")
 
-    parts.append("<h2>Paper vs ours</h2>")
+    parts.append('<h2 id="paper">The paper\'s numbers beside ours</h2>')
     rows, found = compare(plain, paper)
     problems += found
-    parts.append(_compare_html(rows))
+    ours, paper_only = split_rows(rows)
+    if ours:
+        parts.append(_compare_html(ours))
+    else:
+        steps = " and ".join(frame_label(s) for s in sorted({e.steps for e in paper}))
+        parts.append(
+            f"<p>No run of ours has a score at the paper's frame counts ({_esc(steps)}): "
+            "nothing to set beside its numbers.</p>"
+        )
+    if paper_only:
+        parts.append(_paper_only_html(paper_only))
 
-    parts.append("<h2>Figures</h2>")
-    for figure in FIGURES:
-        title = "Figure 4" if figure == "4" else f"Figure {figure}: {ABLATIONS[figure].title}"
-        try:
-            fig, found = make_figure(results.usable, figure, seed, reps)
-        except UserError as err:
-            parts.append(f"<p>{_esc(title)} not drawn: {_esc(err)}</p>")
-            continue
-        problems += found
-        parts.append(_image(fig, title))
+    parts.append('<h2 id="ablations">Ablations</h2>')
+    parts += [_figure_html(results, figure, seed, reps, problems) for figure in ABLATIONS]
 
-    parts.append("<h2>Statistics (rliable)</h2>")
+    parts.append('<h2 id="statistics">Statistics (rliable)</h2>')
     try:
-        result, found = compute_stats(plain, max(frames), seed, reps)
+        result, found = compute_stats(plain, max(choice.frames), seed, reps)
     except UserError as err:
         parts.append(f"<p>Not computed: {_esc(err)}</p>")
     else:

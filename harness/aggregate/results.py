@@ -37,6 +37,9 @@ ALGO_NAMES = {
 }
 """Display names of the paper's algorithms; other ids are shown as they are."""
 
+PAPER_FRAMES = (100_000, 500_000)
+"""The frame counts of the paper's Table 2 (it counts steps; we compare at as many frames)."""
+
 STATES = store.STATES
 _STATE_NOTES = {
     "running": "still running: {done}/{total} frames",
@@ -565,3 +568,36 @@ def score_problems(
             )
         )
     return problems
+
+
+@dataclass(frozen=True)
+class FrameChoice:
+    """The frame counts a table shows, and what its caption says about why those."""
+
+    frames: list[int]
+    note: str = ""
+
+
+def choose_frames(runs: list[Run]) -> FrameChoice:
+    """The frame counts to show when none are asked for: those of the paper's (PAPER_FRAMES)
+    at which some run has a score; when there is none, the last evaluation frame that every
+    run with an evaluation shares, so that each cell has all its seeds (the note says so)."""
+    reached = [f for f in PAPER_FRAMES if any(c.n for c in cells_at(runs, f).values())]
+    if reached:
+        missed = " and ".join(frame_label(f) for f in PAPER_FRAMES if f not in reached)
+        note = f"; the paper also reports {missed}, which no run reaches" if missed else ""
+        return FrameChoice(reached, note)
+    grids = [{e.frame for e in r.evaluations} for r in runs if r.evaluations]
+    if not grids:
+        return FrameChoice(list(PAPER_FRAMES))
+    paper = " and ".join(frame_label(f) for f in PAPER_FRAMES)
+    shared = set.intersection(*grids)
+    if shared:
+        return FrameChoice(
+            [max(shared)], f", the last evaluation every run reached; the paper reports {paper}"
+        )
+    return FrameChoice(
+        [min(max(g) for g in grids)],
+        ", the last evaluation of the shortest run (the runs share no evaluation frame); "
+        f"the paper reports {paper}",
+    )

@@ -33,6 +33,7 @@ from harness.aggregate.results import (
     task_order,
     task_range,
 )
+from harness.aggregate.table import text_table
 from harness.errors import UserError
 
 REFERENCE = "smuco"
@@ -328,6 +329,23 @@ def summary_lines(result: StatsResult) -> list[str]:
     for base, iv in result.improvement.items():
         lines.append(f"P({REFERENCE} > {base}) {iv.point:.3f} [{iv.low:.3f}, {iv.high:.3f}]")
     return lines
+
+
+def render_text(result: StatsResult) -> str:
+    """For a terminal: what was scored, the metrics as a table (point [95% interval]) and
+    the probabilities of improvement."""
+    header = ["Algorithm", "Runs/task", *METRICS]
+    rows = [
+        [algo_name(algo), str(result.runs_per_algo[algo])]
+        + [f"{iv.point:.3f} [{iv.low:.3f}, {iv.high:.3f}]" for iv in by_metric.values()]
+        for algo, by_metric in result.aggregates.items()
+    ]
+    lines = summary_lines(result)[:2] + text_table(header, rows)
+    lines += [
+        f"P({REFERENCE} > {base}) {iv.point:.3f} [{iv.low:.3f}, {iv.high:.3f}]"
+        for base, iv in result.improvement.items()
+    ]
+    return "\n".join(lines)
 
 
 def _colors(algos: list[str]) -> dict[str, str]:

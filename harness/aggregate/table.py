@@ -45,6 +45,8 @@ class TableBlock:
     usual_n: int | None
     best: dict[str, set[str]]
     decimals: dict[str, int]
+    note: str = ""
+    """Words on why this frame count, for the caption (see `results.choose_frames`)."""
 
     def cell(self, algo: str, task: str) -> Cell | None:
         """The cell of `algo` on `task`, None when that pair has no run at all."""
@@ -68,8 +70,11 @@ class TableBlock:
         return algo in self.best.get(task, set())
 
 
-def build_tables(runs: list[Run], frames: list[int]) -> tuple[list[TableBlock], list[Problem]]:
-    """One block per frame count in `frames`, and the problems to report."""
+def build_tables(
+    runs: list[Run], frames: list[int], note: str = ""
+) -> tuple[list[TableBlock], list[Problem]]:
+    """One block per frame count in `frames` (each captioned with `note`), and the problems
+    to report."""
     tasks = task_order({r.task for r in runs})
     algos = algo_order({r.algo for r in runs})
     present = {(r.algo, r.task) for r in runs}
@@ -101,7 +106,7 @@ def build_tables(runs: list[Run], frames: list[int]) -> tuple[list[TableBlock], 
                 top = max(c.mean for c in row)
                 best[task] = {c.algo for c in row if c.mean == top}
         decimals = {t: _decimals(t, runs, cells) for t in tasks}
-        blocks.append(TableBlock(frame, tasks, algos, cells, usual_n, best, decimals))
+        blocks.append(TableBlock(frame, tasks, algos, cells, usual_n, best, decimals, note))
     return blocks, problems
 
 
@@ -118,10 +123,44 @@ def caption(block: TableBlock) -> str:
     """The sentence under each block that says what its numbers are."""
     seeds = f"{block.usual_n} seeds per cell unless (n=k) says otherwise; " if block.usual_n else ""
     return (
-        f"Scores at {frame_label(block.frame)} frames: mean ± standard deviation over seeds of "
-        f"each seed's mean evaluation return; bold: best mean in the row; {seeds}"
-        f"{MISSING}: no score (the command's output says why)."
+        f"Scores at {frame_label(block.frame)} frames{block.note}. Each cell: mean ± standard "
+        f"deviation over seeds of each seed's mean evaluation return; bold: best mean in the "
+        f"row; {seeds}{MISSING}: no score (the command's output says why)."
     )
+
+
+def text_table(header: list[str], rows: list[list[str]], left: int = 1) -> list[str]:
+    """A Markdown table padded into aligned columns, for a terminal: the first `left`
+    columns aligned left, the others right."""
+    widths = [max(len(str(r[i])) for r in [header, *rows]) for i in range(len(header))]
+
+    def line(row: list[str]) -> str:
+        cells = [
+            str(c).ljust(w) if i < left else str(c).rjust(w)
+            for i, (c, w) in enumerate(zip(row, widths))
+        ]
+        return "| " + " | ".join(cells) + " |"
+
+    rule = ["-" * w if i < left else "-" * (w - 1) + ":" for i, w in enumerate(widths)]
+    return [line(header), "| " + " | ".join(rule) + " |", *map(line, rows)]
+
+
+def render_text(blocks: list[TableBlock]) -> str:
+    """The table for a terminal: per frame count a title, aligned columns and the caption."""
+    parts = []
+    for block in blocks:
+        header = ["Task", *(algo_name(a) for a in block.algos)]
+        rows = [
+            [task]
+            + [
+                f"**{block.text(a, task)}**" if block.is_best(a, task) else block.text(a, task)
+                for a in block.algos
+            ]
+            for task in block.tasks
+        ]
+        title = f"Scores at {frame_label(block.frame)} frames"
+        parts.append("\n".join([title, *text_table(header, rows), caption(block)]))
+    return "\n\n".join(parts)
 
 
 def render_markdown(blocks: list[TableBlock]) -> str:
