@@ -89,7 +89,19 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument(
         "--tensorboard", action="store_true", help="also write TensorBoard logs in each run folder"
     )
-    run.add_argument("--no-progress", action="store_true", help="no progress bar (inline)")
+    run.add_argument(
+        "--no-progress",
+        action="store_true",
+        help="no progress lines (one per running run: frames, frames/s, last return, time left)",
+    )
+    run.add_argument(
+        "--progress-every",
+        type=float,
+        default=30.0,
+        metavar="SECONDS",
+        help="when the output is not a terminal: print the progress lines every SECONDS "
+        "(default 30); on a terminal they are redrawn in place",
+    )
     run.add_argument(
         "--executor",
         default="inline",
@@ -147,6 +159,7 @@ def build_parser() -> argparse.ArgumentParser:
 def cmd_run(args: argparse.Namespace) -> int:
     from harness.config import parse_overrides
     from harness.executors.common import summary_line
+    from harness.executors.progress import Progress
     from harness.runner import (
         describe,
         expand,
@@ -175,6 +188,8 @@ def cmd_run(args: argparse.Namespace) -> int:
         raise UserError(f"--workers {args.workers}: need at least 1")
     if args.threads < 0:
         raise UserError(f"--threads {args.threads}: need 0 (torch's default) or more")
+    if not args.progress_every > 0:
+        raise UserError(f"--progress-every {args.progress_every:g}: need a number of seconds > 0")
     check_folder("--out", args.out)
     runs = expand(
         args.algo,
@@ -202,12 +217,13 @@ def cmd_run(args: argparse.Namespace) -> int:
     print(describe(runs), flush=True)
     record_expansion(args.out, runs)
     train_kwargs = {"device": args.device, "tensorboard": args.tensorboard}
+    shown = {"enabled": not args.no_progress, "every": args.progress_every}
     extra = ""
     if args.executor == "inline":
         from harness.executors.inline import run_inline
 
         counts = run_inline(
-            runs, threads=args.threads, progress=not args.no_progress, **train_kwargs
+            runs, Progress(sys.stderr, **shown), threads=args.threads, **train_kwargs
         )
     elif args.executor == "local":
         from harness.executors.local import default_workers, run_local, threads_per_run
@@ -215,7 +231,9 @@ def cmd_run(args: argparse.Namespace) -> int:
         workers = args.workers or default_workers(args.threads)
         threads = threads_per_run(args.threads, workers)
         print(f"local executor: at most {workers} runs at once, {threads} threads each")
-        counts = run_local(runs, workers, threads=threads, progress=False, **train_kwargs)
+        counts = run_local(
+            runs, workers, Progress(sys.stdout, **shown), threads=threads, **train_kwargs
+        )
     else:
         from harness.executors.slurm import run_slurm
 
@@ -225,6 +243,8 @@ def cmd_run(args: argparse.Namespace) -> int:
             settings,
             wait=not args.no_wait,
             threads=args.threads,
+            # the run folders are on a shared file system: read them less often
+            progress=Progress(sys.stdout, refresh=5.0, **shown),
             **train_kwargs,
         )
         if queued:

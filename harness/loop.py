@@ -12,6 +12,10 @@ loop saves a checkpoint that also keeps the episode in progress (the environment
 the observation, the episode's return and metric sums; the replay keeps its open episode) and
 `train()` returns "stopped". A run resumed from it goes on with the same episode exactly as
 if it had never stopped.
+
+The loop prints nothing: what it has done is in the run folder, status.json rewritten at each
+training episode's end with the frames trained and that episode's frames/s, which the
+executors' progress lines read (`harness.executors.progress`).
 """
 
 from __future__ import annotations
@@ -25,7 +29,6 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from tqdm import tqdm
 
 from algorithms import ALGORITHMS
 from algorithms.common.replay import Replay
@@ -156,7 +159,6 @@ def train(
     device: str = "auto",
     threads: int = 0,
     tensorboard: bool = False,
-    progress: bool = True,
     make_env_fn: Callable = default_env_factory,
     make_agent_fn: Callable = default_agent_factory,
     stop: StopRequest | None = None,
@@ -179,7 +181,7 @@ def train(
                 {"format": store.FORMAT_VERSION} | config | store.provenance(str(dev))
             )
         # An error propagates to the executor, which records it (RunFolder.mark_failed).
-        run = _Run(cfg, folder, dev, tensorboard, progress, make_env_fn, make_agent_fn, stop)
+        run = _Run(cfg, folder, dev, tensorboard, make_env_fn, make_agent_fn, stop)
         try:
             return run.loop()
         finally:
@@ -187,9 +189,7 @@ def train(
 
 
 class _Run:
-    def __init__(
-        self, cfg, folder, device, tensorboard, progress, make_env_fn, make_agent_fn, stop
-    ) -> None:
+    def __init__(self, cfg, folder, device, tensorboard, make_env_fn, make_agent_fn, stop) -> None:
         self.cfg, self.folder, self.device = cfg, folder, device
         spec = TASKS[cfg.task]
         self.steps_per_episode = spec.episode_frames // cfg.action_repeat
@@ -228,14 +228,10 @@ class _Run:
             self.writer = SummaryWriter(
                 str(self.folder.tensorboard_dir), purge_step=self.counters.frame + 1
             )
-        self.bar = tqdm(
-            total=self.total,
-            initial=self.counters.frame,
-            unit="frame",
-            disable=not progress or None,
-            desc=f"{cfg.algo} {cfg.task} seed {cfg.seed}",
-            dynamic_ncols=True,
-        )
+        self.status: dict = {}
+        """What the last `write_status` wrote, for the progress written between them."""
+        self.fps: float | None = None
+        """The last training episode's frames per second in this process."""
 
     # -- checkpoints
     def _restore(self) -> None:
@@ -280,20 +276,27 @@ class _Run:
         self.folder.write_eval(c.eval_rows)
 
     def write_status(self, state: str) -> None:
+        """status.json after a checkpoint (and at the start and the end): `frames_done` is the
+        checkpoint's frame, where a resume starts."""
         c = self.counters
         last = c.eval_rows[-1]["frame"] if c.eval_rows else None
         returns = [r["return"] for r in c.eval_rows if r["frame"] == last]
-        self.folder.write_status(
-            {
-                "state": state,
-                "error": None,
-                "frames_done": c.frame,
-                "frames_total": self.total,
-                "step": c.step,
-                "last_eval_frame": last,
-                "last_eval_return": float(np.mean(returns)) if returns else None,
-            },
-        )
+        self.status = {
+            "state": state,
+            "error": None,
+            "frames_done": c.frame,
+            "frames_total": self.total,
+            "step": c.step,
+            "last_eval_frame": last,
+            "last_eval_return": float(np.mean(returns)) if returns else None,
+        }
+        self.write_progress()
+
+    def write_progress(self) -> None:
+        """status.json as the last `write_status` left it, with the frames trained so far and
+        the last episode's frames/s (what the executors' progress lines show)."""
+        progress = {"frames_trained": self.counters.frame, "fps": self.fps}
+        self.folder.write_status(self.status | progress)
 
     # -- the loop
     def loop(self) -> str:
@@ -361,8 +364,8 @@ class _Run:
         }
         row |= {k: ep.sums[k] / ep.counts[k] for k in ep.sums}
         self._append_train_row(row)
-        self.bar.update(c.frame - self.bar.n)
-        self.bar.set_postfix(fps=f"{fps:.0f}", eval=self._last_eval_text())
+        self.fps = fps
+        self.write_progress()
         if self.writer:
             for key, value in row.items():
                 if key not in ("frame", "step", "episode"):
@@ -372,13 +375,6 @@ class _Run:
     def _append_train_row(self, row: dict) -> None:
         self.folder.append_train(self.train_columns, row)
         self.counters.train_rows += 1
-
-    def _last_eval_text(self) -> str:
-        rows = self.counters.eval_rows
-        if not rows:
-            return "-"
-        last = rows[-1]["frame"]
-        return f"{np.mean([r['return'] for r in rows if r['frame'] == last]):.1f}"
 
     def evaluate(self) -> None:
         c = self.counters
@@ -398,10 +394,8 @@ class _Run:
             returns.append(total)
         if self.writer:
             self.writer.add_scalar("eval/return", float(np.mean(returns)), c.frame)
-        self.bar.set_postfix(eval=self._last_eval_text())
 
     def close(self) -> None:
-        self.bar.close()
         if self.writer:
             self.writer.close()
         for env in (self.env, self.eval_env):

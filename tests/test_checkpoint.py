@@ -96,7 +96,7 @@ def crashing_agent(at_step: int):
 
 def test_a_real_smuco_run_resumes_exactly_from_a_weights_only_checkpoint(tmp_path):
     # RAD and DrQ resume from real checkpoints in test_runs.py (kill -9, --extend).
-    cfg, cpu = real_config("smuco"), dict(device="cpu", threads=1, progress=False)
+    cfg, cpu = real_config("smuco"), dict(device="cpu", threads=1)
     train(cfg, tmp_path / "reference", **cpu)
     crashed = tmp_path / "crashed"
     with pytest.raises(RuntimeError, match="simulated crash"):  # after the checkpoint at 1000
@@ -274,7 +274,7 @@ class _Payload:
 def test_a_checkpoint_that_would_run_code_is_refused_on_resume(tmp_path):
     cfg = resolve("drq", TASK, 0, "debug", 2000, {"eval_every_frames": "1000", "seed_steps": "100"})
     run = tmp_path / "run"
-    fake = dict(device="cpu", progress=False, make_env_fn=FakeEnv)
+    fake = dict(device="cpu", make_env_fn=FakeEnv)
     with pytest.raises(RuntimeError, match="simulated crash"):
         train(cfg, run, make_agent_fn=lambda *a: FakeAgent(fail_at=150), **fake)
     ckpt, mark = run / "checkpoint.pt", tmp_path / "mark"

@@ -96,9 +96,7 @@ def config(frames=4000, every=1000, episodes=2):
 
 
 def run(cfg, path, agent):
-    return train(
-        cfg, path, device="cpu", progress=False, make_env_fn=FakeEnv, make_agent_fn=lambda *a: agent
-    )
+    return train(cfg, path, device="cpu", make_env_fn=FakeEnv, make_agent_fn=lambda *a: agent)
 
 
 def run_as_executor(cfg, path, agent):
@@ -111,7 +109,6 @@ def run_as_executor(cfg, path, agent):
         executor="inline",
         log=None,
         device="cpu",
-        progress=False,
         make_env_fn=FakeEnv,
         make_agent_fn=lambda *a: agent,
     )
@@ -153,6 +150,24 @@ def test_final_evaluation_when_budget_is_off_the_grid(tmp_path):
     assert [int(r["frame"]) for r in rows(tmp_path / "eval.csv")] == [0, 2000, 3000]
 
 
+def test_status_has_the_frames_trained_at_each_episode_end(tmp_path):
+    """What the executors' progress lines read: frames trained and frames/s after every
+    episode, while frames_done stays the checkpoint's frame (where a resume starts)."""
+    seen = []
+
+    class Watcher(FakeAgent):
+        def update(self, replay, step):
+            if step % 125 == 1:  # the first step of an episode (125 steps each)
+                seen.append(json.loads((tmp_path / "status.json").read_text()))
+            return super().update(replay, step)
+
+    run(config(frames=3000, every=2000), tmp_path, Watcher())
+    assert [(s["frames_done"], s["frames_trained"]) for s in seen] == [(0, 1000), (2000, 2000)]
+    assert all(s["state"] == "running" and s["fps"] > 0 for s in seen)
+    final = json.loads((tmp_path / "status.json").read_text())
+    assert (final["state"], final["frames_done"], final["frames_trained"]) == ("done", 3000, 3000)
+
+
 def test_resume_after_a_crash_repeats_and_loses_nothing(tmp_path):
     reference = tmp_path / "reference"
     run(config(), reference, FakeAgent())
@@ -186,7 +201,6 @@ def test_tensorboard_logs_on_request(tmp_path):
         config(frames=2000),
         tmp_path,
         device="cpu",
-        progress=False,
         tensorboard=True,
         make_env_fn=FakeEnv,
         make_agent_fn=lambda *a: FakeAgent(),
@@ -209,7 +223,6 @@ def test_a_resumed_run_keeps_the_evaluation_logged_at_its_checkpoint(tmp_path):
             config(),
             tmp_path,
             device="cpu",
-            progress=False,
             tensorboard=True,
             make_env_fn=FakeEnv,
             make_agent_fn=lambda *a: agent,
@@ -282,7 +295,6 @@ def test_a_stop_request_saves_at_the_next_step_and_the_resumed_run_is_identical(
         config(),
         stopped,
         device="cpu",
-        progress=False,
         make_env_fn=make_env,
         make_agent_fn=lambda *a: FakeAgent(),
         stop=stop,
@@ -323,7 +335,7 @@ def test_a_real_dmc_run_stopped_mid_episode_resumes_it_exactly(tmp_path):
         return agent
 
     threads = torch.get_num_threads()
-    cpu = dict(device="cpu", threads=1, progress=False)
+    cpu = dict(device="cpu", threads=1)
     try:
         train(cfg, tmp_path / "reference", **cpu)
         stopped = tmp_path / "stopped"

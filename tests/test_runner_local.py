@@ -1,9 +1,11 @@
 """`--executor local` through the real CLI on the debug preset: the cap on parallel runs holds,
-a crashing run does not stop the others, and a run killed with kill -9 resumes."""
+a crashing run does not stop the others, the running runs' progress lines, and a run killed
+with kill -9 resumes."""
 
 import csv
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -40,7 +42,9 @@ def sweep(tmp_path_factory):
     seed_dir(out, 1).mkdir(parents=True)
     (seed_dir(out, 1) / "checkpoint.pt").write_bytes(b"not a checkpoint")
     proc = run_cli(
-        *BASE, "--seeds", "3", "--executor", "local", "--workers", "2", "--out", str(out)
+        *BASE,
+        *("--seeds", "3", "--executor", "local", "--workers", "2", "--out", str(out)),
+        *("--progress-every", "0.5"),
     )
     return out, proc
 
@@ -76,6 +80,18 @@ def test_a_crashing_run_does_not_stop_the_others(sweep):
     for seed in (0, 2):
         assert _json(seed_dir(out, seed) / "status.json")["state"] == "done"
         assert [f for f, *_ in eval_rows(seed_dir(out, seed))] == [0, 1000, 2000]
+
+
+def test_progress_lines_show_every_running_run_while_it_trains(sweep):
+    """Its stdout is not a terminal: every --progress-every seconds, a line per running run."""
+    _, proc = sweep
+    lines = proc.stdout.splitlines()
+    for seed in (0, 2):
+        label = f"drq {TASK} seed {seed}"
+        shown = [line for line in lines if re.fullmatch(rf"{label} +\d+/2000 frames  .*", line)]
+        live = r"  \d+ frames/s  return -?\d+\.\d  .*\d+s left"
+        assert any(re.search(live, line) for line in shown), proc.stdout
+        assert lines.index(shown[0]) < lines.index(f"done: {label}")  # while it trained
 
 
 def test_status_lists_every_run_with_its_log(sweep, cli):

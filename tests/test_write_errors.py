@@ -230,7 +230,6 @@ def test_the_failure_handler_does_not_fail_on_a_full_disk(disk):
             executor="inline",
             log=None,
             device="cpu",
-            progress=False,
             make_env_fn=FakeEnv,
             make_agent_fn=lambda *a: FillsTheDisk(fail_at=300),
         )

@@ -5,6 +5,7 @@ and stderr go to `<run>/run.log`. This is a bounded pool of our own: submitit's 
 executor starts every job at once. A worker that dies (kill -9, out of memory) leaves its
 run marked failed with the signal; the next `harness run` resumes it from its checkpoint.
 Workers die with this process (Linux), so an interrupted sweep leaves no orphans behind.
+While they train, one progress line per running run (`progress.Progress`) shows all of them.
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ from pathlib import Path
 
 from harness import store
 from harness.executors.common import Counts
+from harness.executors.progress import Progress
 from harness.executors.worker import EXIT_BUSY, EXIT_DONE
 from harness.runner import Run
 
@@ -53,8 +55,12 @@ def _exit_text(code: int) -> str:
     return f"exit code {code}"
 
 
-def run_local(runs: list[Run], workers: int, **train_kwargs) -> Counts:
-    """Trains the unfinished `runs`, at most `workers` processes at once."""
+def run_local(
+    runs: list[Run], workers: int, progress: Progress | None = None, **train_kwargs
+) -> Counts:
+    """Trains the unfinished `runs`, at most `workers` processes at once, showing their
+    `progress` (none when None)."""
+    progress = progress or Progress(enabled=False)
     counts = Counts()
     queue: deque[Run] = deque()
     for run in runs:
@@ -77,9 +83,8 @@ def run_local(runs: list[Run], workers: int, **train_kwargs) -> Counts:
                 run = queue.popleft()
                 started += 1
                 active[_start(run, env, train_kwargs)] = run
-                print(
-                    f"[{started}/{todo}] started {run.label} (log: {run.path / 'run.log'})",
-                    flush=True,
+                progress.say(
+                    f"[{started}/{todo}] started {run.label} (log: {run.path / 'run.log'})"
                 )
             counts.peak = max(counts.peak, len(active))
             time.sleep(POLL_SECONDS)
@@ -88,10 +93,13 @@ def run_local(runs: list[Run], workers: int, **train_kwargs) -> Counts:
                 outcome, error = _finish(run, proc.returncode)
                 counts.add(outcome, run, error, run.path / "run.log")
                 text = f": {error}" if error else ""
-                print(f"{outcome}: {run.label}{text}", flush=True)
+                progress.say(f"{outcome}: {run.label}{text}")
+            progress.show([run.path for run in active.values()])
     except KeyboardInterrupt:
         _stop(active)
         raise
+    finally:
+        progress.close()
     return counts
 
 

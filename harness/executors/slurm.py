@@ -50,6 +50,7 @@ from submitit.core.utils import JobPaths, pickle_load
 from harness import store
 from harness.errors import UserError
 from harness.executors.common import Counts, run_spec
+from harness.executors.progress import Progress
 from harness.runner import Run
 from harness.store import now
 
@@ -218,8 +219,10 @@ def run_slurm(
     device: str,
     threads: int,
     tensorboard: bool,
+    progress: Progress | None = None,
 ) -> tuple[Counts, int]:
-    """Submits the unfinished runs (one job array); waits for them unless `wait` is False.
+    """Submits the unfinished runs (one job array); waits for them unless `wait` is False,
+    showing the `progress` of the running ones (none when None).
 
     Returns the counts and how many runs are still queued or running (0 after waiting)."""
     if shutil.which("sbatch") is None or shutil.which("squeue") is None:
@@ -267,7 +270,7 @@ def run_slurm(
     if not wait or not waiting:
         return counts, len(waiting)
     print(f"waiting for {len(waiting)} runs (Ctrl-C stops waiting, not the jobs)", flush=True)
-    _wait(waiting, out, settings["poll_seconds"], counts)
+    _wait(waiting, out, settings["poll_seconds"], counts, progress)
     return counts, 0
 
 
@@ -296,14 +299,7 @@ def _submit(todo, out, settings, device, threads, tensorboard) -> list:
     if settings["additional_parameters"]:
         params["slurm_additional_parameters"] = settings["additional_parameters"]
     executor.update_parameters(**params)
-    job = SlurmRun(
-        {
-            "device": device,
-            "threads": threads or cpus,
-            "tensorboard": tensorboard,
-            "progress": False,
-        }
-    )
+    job = SlurmRun({"device": device, "threads": threads or cpus, "tensorboard": tensorboard})
     jobs = []
     said = io.StringIO()  # submitit prints sbatch's complaints; they go into our one line
     try:
@@ -320,33 +316,47 @@ def _submit(todo, out, settings, device, threads, tensorboard) -> list:
     return jobs
 
 
-def _wait(waiting: dict, out: Path, poll: float, counts: Counts) -> None:
+def _wait(
+    waiting: dict, out: Path, poll: float, counts: Counts, progress: Progress | None = None
+) -> None:
+    progress = progress or Progress(enabled=False)
     seen: dict[str, str] = {}
+
+    def running() -> list[Path]:
+        return [path for path, (_, job_id, _) in waiting.items() if seen.get(job_id) == "RUNNING"]
+
     failures_in_a_row = 0
     try:
         while waiting:
-            time.sleep(poll)
+            # squeue every `poll` seconds; the running runs' progress as often as it is due
+            deadline = time.monotonic() + poll
+            while (left := deadline - time.monotonic()) > 0:
+                time.sleep(min(left, progress.tick))
+                progress.show(running())
             try:
                 queued = active_jobs()
                 failures_in_a_row = 0
             except (RuntimeError, subprocess.TimeoutExpired) as err:
                 failures_in_a_row += 1
                 if failures_in_a_row in (1, 10, 100):
+                    progress.close()
                     print(f"warning: {err}; still waiting", file=sys.stderr, flush=True)
                 continue
             for path, (run, job_id, log) in list(waiting.items()):
                 state = queued.get(job_id)
                 if state:
                     if state != seen.get(job_id):
-                        print(f"job {job_id} {state.lower()}: {run.label}", flush=True)
+                        progress.say(f"job {job_id} {state.lower()}: {run.label}")
                         seen[job_id] = state
                     continue
                 del waiting[path]
                 outcome, error = _finish(run, job_id, log, out)
                 counts.add(outcome, run, error, log)
                 text = f": {error}" if error else ""
-                print(f"{outcome}: {run.label} (job {job_id}){text}", flush=True)
+                progress.say(f"{outcome}: {run.label} (job {job_id}){text}")
+        progress.close()
     except KeyboardInterrupt:
+        progress.close()
         print(
             f"stopped waiting; {len(waiting)} runs stay queued or running on Slurm. "
             f"Follow them with: harness status {out}",

@@ -4,7 +4,9 @@
         config.json     the full resolved config, format version, package versions, commit
         eval.csv        one row per evaluation episode: frame, episode, return, length
         train.csv       one row per training episode: losses averaged over it, frames/s
-        status.json     what the run's last process said: running | done | failed, frames
+        status.json     what the run's last process said: running | done | failed, the frames
+                        of its last checkpoint, and (rewritten at each training episode's end)
+                        the frames trained so far and that episode's frames/s
         job.json        the executor, the log, one record per attempt (start, end, outcome)
         checkpoint.pt   agent, optimizers, replay, every RNG and the loop's counters
         error.log       the traceback of a failed run
@@ -107,6 +109,7 @@ class RunRecord:
     seed: int | None
     state: str
     frames_done: int | None
+    """The frames of the run's last checkpoint: where a resume starts."""
     frames_total: int | None
     last_return: float | None
     log: str | None
@@ -115,6 +118,10 @@ class RunRecord:
     """config.json (None when missing or unreadable)."""
     status: dict
     job_id: str | None
+    frames_trained: int | None = None
+    """The frames trained so far (at the last episode's end): frames_done or more."""
+    fps: float | None = None
+    """The last training episode's frames per second (None before one ended in this process)."""
 
     @property
     def label(self) -> str:
@@ -244,6 +251,8 @@ class RunFolder:
             config=config,
             status=status,
             job_id=job_id,
+            frames_trained=status.get("frames_trained", status.get("frames_done")),
+            fps=status.get("fps"),
         )
 
     def _has_run_files(self) -> bool:
