@@ -209,13 +209,14 @@ def cmd_run(args: argparse.Namespace) -> int:
         from harness.loop import resolve_device
 
         resolve_device(args.device)
+    # The first write into --out: an unwritable place stops the command here, in one line.
+    record_expansion(args.out, runs)
     if args.extend:
         extended = extend_budgets(runs)
         print(f"--extend: {len(extended)} runs continue to a larger budget", flush=True)
     if args.restart:
         restart_runs(runs)
     print(describe(runs), flush=True)
-    record_expansion(args.out, runs)
     train_kwargs = {"device": args.device, "tensorboard": args.tensorboard}
     shown = {"enabled": not args.no_progress, "every": args.progress_every}
     extra = ""

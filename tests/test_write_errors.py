@@ -152,6 +152,7 @@ def test_an_unwritable_out_is_one_line_and_exit_2(tmp_path, cli, out, named):
     file.write_text("keep me")
     proc = cli(*COMMAND, "--out", out.format(file=file), timeout=120)
     assert named.format(file=file) in one_error_line(proc)
+    assert proc.stdout == ""  # the one line is all the command says
     assert file.read_text() == "keep me" and sorted(os.listdir(tmp_path)) == ["notes.txt"]
 
 
