@@ -16,9 +16,7 @@ from dataclasses import dataclass
 
 from algorithms.common.augment import VIEW_GENERATORS
 from algorithms.smuco.agent import SMuCoConfig
-
-ABLATION_TASK = "dmc/walker-walk"
-"""Section 4.4: "We conduct these experiments under the same visual control task: walker walk"."""
+from tasks import ABLATION_TASK
 
 LOSS_TERMS = ("use_rec", "use_ll", "use_tc")
 """Figure 5a: L_REC, L_LL and L_TC of Eq. 8, each on or off (all off is no objective)."""

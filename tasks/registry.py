@@ -59,6 +59,10 @@ PAPER_TASKS: tuple[str, ...] = (
 )
 """The paper's Table 2 rows (and Figure 4 panels), in its order."""
 
+ABLATION_TASK = "dmc/walker-walk"
+"""The task of every ablation (Figures 5 and 6). Section 4.4: "We conduct these experiments
+under the same visual control task: walker walk"."""
+
 
 def get_task(task_id: str) -> TaskSpec:
     if task_id not in TASKS:

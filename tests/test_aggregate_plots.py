@@ -126,3 +126,14 @@ def test_plain_run_alone_gives_one_series(tmp_path, figure):
     fig, problems = ablation_figure(load_results(tmp_path).usable, figure, seed=0, reps=5)
     assert len(fig.axes[0].get_lines()) == 1
     assert [p.kind for p in problems] == ["one setting"]
+
+
+def test_figure_6d_names_every_view_generator_and_studies_share_the_ablation_task():
+    from algorithms.common.augment import VIEW_GENERATORS
+    from harness import studies
+    from harness.aggregate import plots
+
+    assert tuple(plots.GENERATORS) == VIEW_GENERATORS  # the aggregation may not import it
+    assert {t for s in studies.STUDIES.values() if s.algos == ("smuco",) for t in s.tasks} == {
+        plots.ABLATION_TASK
+    }

@@ -28,9 +28,7 @@ from harness.aggregate.results import (
     task_order,
 )
 from harness.errors import UserError
-
-ABLATION_TASK = "dmc/walker-walk"
-"""The task of every ablation in the paper (Section 4.4)."""
+from tasks import ABLATION_TASK
 
 ABLATION_KEYS = (
     "use_rec",
@@ -49,7 +47,9 @@ GENERATORS = {
     "rotate": "Rotate",
     "color_jitter": "Color jitter",
 }
-"""View generators of Figure 6d, in the paper's order, with their display names."""
+"""View generators of Figure 6d, in the paper's order, with their display names (the keys are
+algorithms.common.augment.VIEW_GENERATORS, which the aggregation may not import; a test checks
+that they match)."""
 
 
 def _loss_label(values: tuple) -> str:
