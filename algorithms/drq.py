@@ -107,7 +107,7 @@ PRESETS: dict[str, dict] = {
     "paper": {},
     # cpu: 48 px, batch 64, a 2-layer conv trunk and 256-unit MLPs, so that 50k frames of
     # cartpole-swingup take about 20 minutes of one CPU core and the cpu preset's 300k about
-    # two hours (docs/validation.md).
+    # two hours (docs/validation.md, docs/experiments-log.md).
     "cpu": {
         "render_size": 48,
         "batch_size": 64,
