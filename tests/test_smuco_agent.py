@@ -162,53 +162,47 @@ def test_critic_reaches_the_encoder_only_when_switched_on(critic_trains_encoder)
     assert all(torch.equal(a, b) for a, b in zip(before, agent.actor.parameters()))
 
 
+def critic_input(agent, replay, monkeypatch):
+    """What SAC's critic was given by one update, and the batch of sequences it came from."""
+    seen = {}
+
+    def update_critic(h_obs, *rest):
+        seen["h"] = h_obs
+        return {}
+
+    monkeypatch.setattr(agent, "update_critic", update_critic)
+    monkeypatch.setattr(agent, "update_actor_and_temperature", lambda h: {})
+    state = replay.rng.bit_generator.state
+    agent.update(replay, 1)
+    replay.rng.bit_generator.state = state  # the same sequences again
+    return seen["h"], replay.sample_sequences(agent.cfg.batch_size, agent.cfg.seq_len)
+
+
 @pytest.mark.parametrize("sac_views", ["act", "train"])
 def test_sac_reads_the_representation_of_the_views_it_is_told_to(sac_views, monkeypatch):
     """sac_views=act: SAC trains on the posterior of the centre views the agent acts on;
     sac_views=train: on the posterior of Eq. 8's held random crops, which differ."""
     agent, replay = make_agent(sac_views=sac_views, act_views="center", sac_input="mean")
-    seen = {}
-
-    def update_critic(h_obs, *rest):
-        seen["h"] = h_obs
-        return {}
-
-    monkeypatch.setattr(agent, "update_critic", update_critic)
-    monkeypatch.setattr(agent, "update_actor_and_temperature", lambda h: {})
-    state = replay.rng.bit_generator.state
-    agent.update(replay, 1)
-    replay.rng.bit_generator.state = state  # the same sequences again
-    batch = replay.sample_sequences(agent.cfg.batch_size, agent.cfg.seq_len)
+    h, batch = critic_input(agent, replay, monkeypatch)
     obs = torch.as_tensor(batch["obs"])  # (B, T+1, cams, 3S, H, W)
     with torch.no_grad():
         post = agent.model.posterior(agent.acting_views(obs[:, :-1].flatten(0, 1)))
     acted = post.mean.unflatten(0, obs.shape[:1] + (obs.shape[1] - 1,))
     pick = agent.sac_steps(*batch["action"].shape[:2])
-    close = torch.allclose(seen["h"], acted[pick], atol=1e-6)
+    close = torch.allclose(h, acted[pick], atol=1e-6)
     assert close if sac_views == "act" else not close
 
 
 def test_features_are_the_z_sac_reads_on_the_acting_views(monkeypatch):
     agent, replay = make_agent(sac_views="act", act_views="center", sac_input="mean")
-    seen = {}
-
-    def update_critic(h_obs, *rest):
-        seen["h"] = h_obs
-        return {}
-
-    monkeypatch.setattr(agent, "update_critic", update_critic)
-    monkeypatch.setattr(agent, "update_actor_and_temperature", lambda h: {})
-    state = replay.rng.bit_generator.state
-    agent.update(replay, 1)
-    replay.rng.bit_generator.state = state  # the same sequences again
-    batch = replay.sample_sequences(agent.cfg.batch_size, agent.cfg.seq_len)
+    h, batch = critic_input(agent, replay, monkeypatch)
     b, steps = batch["obs"].shape[:2]
     z = agent.features(batch["obs"].reshape(b * steps, *batch["obs"].shape[2:]))
     assert z.shape == (b * steps, agent.cfg.latent_dim) and z.dtype == torch.float32
     assert not z.requires_grad
     torch.testing.assert_close(agent.features(batch["obs"][:, 0]), z.unflatten(0, (b, steps))[:, 0])
     pick = agent.sac_steps(*batch["action"].shape[:2])
-    torch.testing.assert_close(seen["h"], z.unflatten(0, (b, steps))[pick], rtol=0, atol=1e-6)
+    torch.testing.assert_close(h, z.unflatten(0, (b, steps))[pick], rtol=0, atol=1e-6)
 
 
 def test_actor_step_trains_only_actor_and_temperature():
