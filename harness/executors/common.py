@@ -10,11 +10,6 @@ from pathlib import Path
 from harness import store
 from harness.runner import Run
 
-OUTCOMES = ("done", "failed", "busy", "stopped", "lost", "interrupted")
-"""How an attempt at a run ends: `stopped` after a stop request (a checkpoint to resume
-from), `lost` when its Slurm job left the queue without a word, `interrupted` by a signal or
-Ctrl-C that ended the process."""
-
 
 @dataclass
 class Counts:

@@ -2,12 +2,11 @@
 
 Three kinds of write exist: an atomic replace (write a temporary file beside the target,
 sync it, rename it over the target), an append of whole lines, and a rename. Each one passes
-through `io_point`, which is also where the reliability tests inject a crash: with
-`HARNESS_FAULT_AT=N` in the environment the process ends with `os._exit(FAULT_EXIT)` just
-before its Nth write (with `HARNESS_FAULT_TORN=F` too, 0 < F < 1, in the middle of it: the
-file being written keeps that fraction of the write's bytes, at least one and not all, as after
-a kill or a power cut), and with `HARNESS_FAULT_COUNT=FILE` it writes how many writes it made
-into FILE when it exits. None of these variables is set in normal use.
+through `io_point`, which counts them (`_writes`) and is where the reliability tests
+(tests/test_faults.py) inject a crash: with `_fault_at = N` the process ends with
+`os._exit(FAULT_EXIT)` just before its Nth write, and with `_fault_torn = F` as well
+(0 < F < 1) in the middle of it: the file being written keeps that fraction of the write's
+bytes, at least one and not all, as after a kill or a power cut. Both are 0 in normal use.
 
 A failed write (a full disk, a folder that became read-only) removes its temporary file and
 raises `StoreWriteError`, which names the file and the reason in one line.
@@ -15,7 +14,6 @@ raises `StoreWriteError`, which names the file and the reason in one line.
 
 from __future__ import annotations
 
-import atexit
 import csv
 import io
 import json
@@ -25,11 +23,11 @@ from pathlib import Path
 from harness.errors import WriteError
 
 FAULT_EXIT = 97
-"""The exit code of a process stopped by `HARNESS_FAULT_AT`."""
+"""The exit code of a process stopped by `_fault_at`."""
 
 _writes = 0
-_fault_at = int(os.environ.get("HARNESS_FAULT_AT", "0") or 0)
-_fault_torn = float(os.environ.get("HARNESS_FAULT_TORN", "0") or 0)
+_fault_at = 0
+_fault_torn = 0.0
 _tearing = False
 
 
@@ -38,7 +36,7 @@ class StoreWriteError(WriteError):
 
 
 def io_point(kind: str, path: Path) -> None:
-    """Counts one write; ends the process before it when it is the `HARNESS_FAULT_AT`th (or,
+    """Counts one write; ends the process before it when it is the `_fault_at`th (or,
     torn, has `_tear` end it part way through; a rename has no middle)."""
     global _writes, _tearing
     _writes += 1
@@ -50,7 +48,7 @@ def io_point(kind: str, path: Path) -> None:
 
 def _tear(f, start: int = 0) -> None:
     """Called by a writer once its bytes are in the open file `f`, before it commits them: in
-    the write `io_point` marked torn, keeps the `HARNESS_FAULT_TORN` fraction of the bytes
+    the write `io_point` marked torn, keeps the `_fault_torn` fraction of the bytes
     written after offset `start` and ends the process."""
     if _tearing:
         f.flush()
@@ -58,15 +56,6 @@ def _tear(f, start: int = 0) -> None:
         kept = min(max(int(written * _fault_torn), 1), written - 1)
         os.ftruncate(f.fileno(), start + kept)
         os._exit(FAULT_EXIT)
-
-
-def _write_count() -> None:
-    target = os.environ.get("HARNESS_FAULT_COUNT")
-    if target:
-        Path(target).write_text(f"{_writes}\n")
-
-
-atexit.register(_write_count)
 
 
 def _failed(path: Path, err: OSError, what: str = "write") -> StoreWriteError:
@@ -99,7 +88,7 @@ def remove_stale_temporaries(folder: Path) -> None:
     is alive on this host is kept. Best effort: a folder that takes no writes keeps them."""
     for tmp in Path(folder).glob(".*.tmp"):
         pid = tmp.name.split(".")[-2]
-        if not pid.isdigit() or _alive(int(pid)):
+        if not pid.isdigit() or pid_alive(int(pid)):
             continue
         try:
             tmp.unlink(missing_ok=True)
@@ -107,7 +96,8 @@ def remove_stale_temporaries(folder: Path) -> None:
             pass
 
 
-def _alive(pid: int) -> bool:
+def pid_alive(pid: int) -> bool:
+    """Whether process `pid` exists on this host (one of another user's counts as alive)."""
     try:
         os.kill(pid, 0)
     except ProcessLookupError:

@@ -411,13 +411,7 @@ def _gone(attempt: dict) -> bool:
         return attempt.get("outcome") != "done"
     if attempt.get("host") != socket.gethostname() or not attempt.get("pid"):
         return False
-    try:
-        os.kill(int(attempt["pid"]), 0)
-    except ProcessLookupError:
-        return True
-    except PermissionError:
-        return False
-    return False
+    return not files.pid_alive(int(attempt["pid"]))
 
 
 def _identity(folder: Path, config: dict | None, entry: dict) -> tuple[str, str, str, int | None]:
