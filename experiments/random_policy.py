@@ -1,12 +1,19 @@
 """Evaluation return of the uniform random policy, the floor the learning evidence is read against.
 
-python experiments/random_policy.py [--task dmc/cartpole-swingup] [--episodes 20]
+python experiments/random_policy.py [--task dmc/cartpole-swingup] [--episodes 20] [--out CSV]
+
+With --out it writes one row per episode (task, episode, return): `harness validate` reads the
+committed results/reference/random-policy/<suite>/<task>.csv as the band a learning curve must
+leave.
 """
 
 from __future__ import annotations
 
 import argparse
+import csv
+import io
 import os
+from pathlib import Path
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
@@ -20,6 +27,7 @@ def main() -> None:
     p.add_argument("--task", default="dmc/cartpole-swingup")
     p.add_argument("--episodes", type=int, default=20)
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", type=Path, help="CSV of the episode returns (task, episode, return)")
     args = p.parse_args()
     env = make_env(args.task, seed=args.seed, render_size=16, frame_stack=1)
     rng = np.random.default_rng(args.seed)
@@ -38,6 +46,16 @@ def main() -> None:
         f"{args.task}: uniform random policy, {args.episodes} episodes: "
         f"mean {r.mean():.1f}, std {r.std(ddof=1):.1f}, min {r.min():.1f}, max {r.max():.1f}"
     )
+    if args.out:
+        text = io.StringIO()
+        writer = csv.writer(text, lineterminator="\n")
+        writer.writerow(("task", "episode", "return"))
+        writer.writerows((args.task, k, repr(float(v))) for k, v in enumerate(returns))
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        temp = args.out.with_name(args.out.name + ".tmp")
+        temp.write_text(text.getvalue())
+        temp.replace(args.out)
+        print(f"wrote {args.out}")
 
 
 if __name__ == "__main__":

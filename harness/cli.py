@@ -37,16 +37,19 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--suite", type=_csv, help="task suite(s): the paper's tasks of that suite")
     run.add_argument(
         "--study",
-        help="one of the paper's experiments as a named sweep: table2, fig5a, fig5b, fig5c, "
-        "fig6d, fig6e, fig5, fig6, ablations (--algo/--task/--suite then narrow it down)",
+        help="a named sweep: validation (does each algorithm learn; cpu preset, 2 seeds, local) or "
+        "one of the paper's experiments: table2, fig5a, fig5b, fig5c, fig6d, fig6e, fig5, fig6, "
+        "ablations (--algo/--task/--suite then narrow it down)",
     )
     run.add_argument(
         "--seeds",
         type=int,
         help="number of seeds, 0..N-1 (default 1; a study's own 5 with --study)",
     )
-    run.add_argument("--preset", default="paper", help="paper (default), cpu or debug")
-    run.add_argument("--frames", type=int, help="training budget in environment frames")
+    run.add_argument("--preset", help="paper (default, or the study's), cpu or debug")
+    run.add_argument(
+        "--frames", type=int, help="training budget in environment frames (default: the preset's)"
+    )
     run.add_argument(
         "--extend",
         action="store_true",
@@ -104,9 +107,8 @@ def build_parser() -> argparse.ArgumentParser:
     )
     run.add_argument(
         "--executor",
-        default="inline",
         choices=("inline", "local", "slurm"),
-        help="inline (default): one after another in this process; local: in parallel on this "
+        help="inline (default, or the study's): one after another in this process; local: in parallel on this "
         "machine; slurm: a submitit job array",
     )
     run.add_argument(
@@ -156,6 +158,16 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _study_defaults(args: argparse.Namespace) -> None:
+    """Fills --preset, --frames and --executor from the study where the command leaves them."""
+    from harness.studies import STUDIES
+
+    study = STUDIES.get(args.study) if args.study else None
+    for name, fallback in (("preset", "paper"), ("frames", None), ("executor", "inline")):
+        if getattr(args, name) is None:
+            setattr(args, name, getattr(study, name, None) or fallback)
+
+
 def cmd_run(args: argparse.Namespace) -> int:
     from harness.config import parse_overrides
     from harness.executors.common import summary_line
@@ -169,6 +181,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         restart_runs,
     )
 
+    _study_defaults(args)
     settings = None
     if args.executor == "slurm":
         from harness.executors.slurm import load_settings

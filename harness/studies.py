@@ -47,6 +47,12 @@ class Study:
     """Config overrides per grid point; ({},) is the plain run."""
     seeds: int = 5
     """The paper averages over 5 seeds (Section 4.1, Table 1)."""
+    preset: str | None = None
+    """The preset the study runs with unless --preset says otherwise; None: paper."""
+    frames: int | None = None
+    """The budget unless --frames says otherwise; None: the preset's."""
+    executor: str | None = None
+    """The executor unless --executor says otherwise; None: inline."""
 
 
 def _loss_points() -> tuple[dict, ...]:
@@ -88,6 +94,11 @@ def _union(name: str, what: str, parts: dict[str, Study]) -> Study:
     return _ablation(name, what, points)
 
 
+VALIDATION_TASK = "dmc/cartpole-swingup"
+VALIDATION_FRAMES = 100_000
+"""The validation study's budget: the largest round budget whose measured time fits 75 minutes
+a run with two runs on two cores (DrQ's cpu preset, docs/validation.md gives the times)."""
+
 STUDIES: dict[str, Study] = {
     "table2": Study(
         "table2",
@@ -100,4 +111,14 @@ STUDIES: dict[str, Study] = {
     "fig5": _union("fig5", "Figure 5a-c", _FIG5),
     "fig6": _union("fig6", "Figure 6d-e", _FIG6),
     "ablations": _union("ablations", "Figures 5a-c and 6d-e", _FIG5 | _FIG6),
+    "validation": Study(
+        "validation",
+        "does each algorithm learn: cartpole-swingup, cpu preset, 2 seeds, one per core",
+        None,
+        (VALIDATION_TASK,),
+        seeds=2,
+        preset="cpu",
+        frames=VALIDATION_FRAMES,
+        executor="local",
+    ),
 }

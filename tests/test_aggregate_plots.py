@@ -137,3 +137,34 @@ def test_figure_6d_names_every_view_generator_and_studies_share_the_ablation_tas
     assert {t for s in studies.STUDIES.values() if s.algos == ("smuco",) for t in s.tasks} == {
         plots.ABLATION_TASK
     }
+
+
+def test_figure4_draws_reference_runs_dashed_and_the_random_band(tmp_path):
+    from harness.aggregate.references import Band
+
+    mine, ref = tmp_path / "mine", tmp_path / "ref"
+    for seed in range(2):
+        write_run(mine, "drq", "dmc/cheetah-run", seed, evaluations(100.0, seed))
+        long = {**evaluations(50.0, seed), 300: [900.0, 900.0]}
+        write_run(ref, "drq", "dmc/cheetah-run", seed, long)
+    write_run(ref, "rad", "dmc/cheetah-run", 0, evaluations(10.0, 0))  # not among mine: not drawn
+    band = Band("dmc/cheetah-run", 120.0, 30.0, 20)
+    fig, _ = figure4(
+        load_results(mine).plain, 0, 50, load_results(ref).plain, {"dmc/cheetah-run": band}
+    )
+    (ax,) = fig.axes
+    lines = lines_by_label(ax)
+    assert set(lines) >= {"DrQ", "DrQ (reference)"} and "RAD (reference)" not in lines
+    dashed = lines["DrQ (reference)"]
+    assert dashed.get_linestyle() == "--" and dashed.get_color() == lines["DrQ"].get_color()
+    # up to the last frame of the runs plotted (200), not the reference's 300
+    assert list(dashed.get_xdata()) == list(FRAMES)
+    assert np.allclose(dashed.get_ydata(), [57.0 + f for f in FRAMES])
+    (span,) = [p for p in ax.patches if "random policy" in p.get_label()]
+    assert span.get_label() == "random policy (2-episode 95% band)"
+    low, high = band.edges(2)
+    ys = span.get_path().transformed(span.get_patch_transform()).vertices[:, 1]
+    assert np.isclose(ys.min(), low) and np.isclose(ys.max(), high)
+    assert "random policy (2-episode 95% band)" in [
+        t.get_text() for t in fig.legends[0].get_texts()
+    ]

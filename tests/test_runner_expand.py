@@ -222,3 +222,28 @@ def test_extend_refuses_a_run_another_process_trains_and_touches_nothing(tmp_pat
     saved = store.read_json(old.path / "config.json")
     assert saved["train"]["frames"] == 3000 and saved["extensions"][0]["from_frames"] == 1000
     assert extend_budgets(runs) == []  # already at its budget: nothing more to do
+
+
+def test_the_validation_study_brings_its_preset_budget_seeds_and_executor(tmp_path):
+    """`harness run --study validation --algo A`: cartpole-swingup, cpu preset, 100k frames,
+    2 seeds, the local executor; a flag on the command line wins over the study's."""
+    from harness.cli import _study_defaults, build_parser
+
+    def parsed(*extra):
+        args = build_parser().parse_args(["run", "--study", "validation", "--algo", "rad", *extra])
+        _study_defaults(args)
+        return args
+
+    args = parsed()
+    assert (args.preset, args.frames, args.executor) == ("cpu", 100_000, "local")
+    runs = expand(
+        args.algo, None, None, None, args.preset, tmp_path, args.frames, study="validation"
+    )
+    assert grid(runs) == [("rad", TASK, "", 0), ("rad", TASK, "", 1)]
+    assert {r.config.train.frames for r in runs} == {100_000}
+    assert runs[0].config.agent == expand(["rad"], [TASK], None, 1, "cpu", tmp_path)[0].config.agent
+    args = parsed("--preset", "debug", "--frames", "3000", "--executor", "inline")
+    assert (args.preset, args.frames, args.executor) == ("debug", 3000, "inline")
+    plain = build_parser().parse_args(["run", "--algo", "rad", "--task", TASK])
+    _study_defaults(plain)
+    assert (plain.preset, plain.frames, plain.executor) == ("paper", None, "inline")

@@ -21,6 +21,7 @@ from harness.aggregate.compare import render_csv as compare_csv
 from harness.aggregate.compare import render_markdown as compare_markdown
 from harness.aggregate.compare import render_text as compare_text
 from harness.aggregate.output import write_text
+from harness.aggregate.references import REFERENCE_ROOT, load_band
 from harness.aggregate.results import (
     FrameChoice,
     Problem,
@@ -161,12 +162,22 @@ def run_plot(args: argparse.Namespace) -> int:
 
     reps = _reps(args.reps)
     results = _load(args)
+    references = []
+    if args.reference is not None:
+        if not args.reference.is_dir():
+            raise UserError(f"--reference '{args.reference}' is not a folder of reference runs")
+        references = [r for r in load_results(args.reference).plain if r.variant == ""]
+    bands = {}
+    for task in {r.task for r in results.usable}:
+        band = load_band(args.random_policy, task, required=False)
+        if band is not None:
+            bands[task] = band
     figures = FIGURES if args.figure == "all" else (args.figure,)
     problems: list[Problem] = list(results.problems)
     written = []
     for figure in figures:
         try:
-            fig, found = make_figure(results.usable, figure, args.seed, reps)
+            fig, found = make_figure(results.usable, figure, args.seed, reps, references, bands)
         except UserError as err:
             if args.figure != "all":
                 raise
@@ -266,8 +277,19 @@ def _paper(parser: argparse.ArgumentParser) -> None:
     )
 
 
+def run_validate(args: argparse.Namespace) -> int:
+    """`harness validate`: each seed against the random policy's band, each algorithm against
+    DrQ's committed curve; exit 1 when an algorithm does not learn."""
+    from harness.aggregate.validate import validate
+
+    against = args.against or args.reference / "validation"
+    lines, learns = validate(Path(args.dir), args.reference, against)
+    print("\n".join(lines))
+    return 1 if args.check and not learns else 0
+
+
 def register(subparsers: argparse._SubParsersAction) -> None:
-    """Add the table, compare, plot, stats and report subcommands to `subparsers`."""
+    """Add the table, compare, plot, stats, report and validate subcommands to `subparsers`."""
     table = subparsers.add_parser("table", help="the paper's Table 2 from our runs")
     _common(table)
     table.add_argument(
@@ -284,6 +306,19 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     plot = subparsers.add_parser("plot", help="Figure 4 or an ablation figure as PNG and PDF")
     _common(plot)
     plot.add_argument("--figure", choices=FIGURE_CHOICES, default="4", help="default: 4")
+    plot.add_argument(
+        "--reference",
+        type=Path,
+        help="figure 4: also draw these runs (e.g. results/reference/demo), dashed, in their "
+        "algorithm's colour",
+    )
+    plot.add_argument(
+        "--random-policy",
+        type=Path,
+        default=REFERENCE_ROOT,
+        help="figure 4: draw the random policy's band of each task that has "
+        f"random-policy/<suite>/<task>.csv here (default {REFERENCE_ROOT})",
+    )
     _bootstrap(plot)
     plot.set_defaults(func=_into_out(run_plot))
 
@@ -308,6 +343,29 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     _paper(report)
     _bootstrap(report)
     report.set_defaults(func=_into_out(run_report))
+
+    check = subparsers.add_parser(
+        "validate",
+        help="does each algorithm learn: its returns beside the committed reference runs, each "
+        "seed against the random policy's band",
+    )
+    check.add_argument("dir", type=Path, help="a results folder, e.g. of --study validation")
+    check.add_argument(
+        "--reference",
+        type=Path,
+        default=REFERENCE_ROOT,
+        help="the committed references: random-policy/<suite>/<task>.csv and the reference "
+        f"runs (default {REFERENCE_ROOT})",
+    )
+    check.add_argument(
+        "--against",
+        type=Path,
+        help="the reference runs to show beside DIR's (default: REFERENCE/validation)",
+    )
+    check.add_argument(
+        "--check", action="store_true", help="exit 1 when an algorithm does not learn"
+    )
+    check.set_defaults(func=run_validate)
 
 
 def main(argv: list[str] | None = None) -> int:

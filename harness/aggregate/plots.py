@@ -19,6 +19,7 @@ import numpy as np
 from matplotlib.figure import Figure
 from matplotlib.ticker import FuncFormatter
 
+from harness.aggregate.references import Band
 from harness.aggregate.results import (
     Problem,
     Run,
@@ -184,8 +185,33 @@ def _colors(n: int) -> list[str]:
     return [f"C{i % 10}" for i in range(n)]
 
 
-def figure4(runs: list[Run], seed: int, reps: int) -> tuple[Figure, list[Problem]]:
-    """Figure 4: one panel per task, one curve per algorithm (plain runs only)."""
+def _draw_band(ax, band: Band, runs: list[Run]) -> None:
+    """The random policy's 95% band for an evaluation of the runs' episode count."""
+    k = max(r.eval_episodes or 1 for r in runs)
+    low, high = band.edges(k)
+    ax.axhspan(
+        low,
+        high,
+        color="0.5",
+        alpha=0.18,
+        linewidth=0,
+        label=f"random policy ({k}-episode 95% band)",
+    )
+    ax.axhline(band.mean, color="0.4", linewidth=0.8, linestyle=":")
+
+
+def figure4(
+    runs: list[Run],
+    seed: int,
+    reps: int,
+    references: list[Run] | None = None,
+    bands: dict[str, Band] | None = None,
+) -> tuple[Figure, list[Problem]]:
+    """Figure 4: one panel per task, one curve per algorithm (plain runs only).
+
+    `references`: runs drawn dashed in their algorithm's colour beside the runs (up to the
+    runs' last frame); `bands`: the random policy's band per task, drawn in grey."""
+    references, bands = references or [], bands or {}
     if not runs:
         raise UserError("figure 4 needs runs without a variant label; none found")
     rng = np.random.default_rng(seed)
@@ -198,8 +224,12 @@ def figure4(runs: list[Run], seed: int, reps: int) -> tuple[Figure, list[Problem
     axes = fig.subplots(nrows, ncols, squeeze=False).ravel()
     problems = []
     for ax, task in zip(axes, tasks):
+        on_task = [r for r in runs if r.task == task]
+        if task in bands:
+            _draw_band(ax, bands[task], on_task)
+        last = max(r.frames_reached for r in on_task)
         for algo in algos:
-            group = [r for r in runs if r.task == task and r.algo == algo]
+            group = [r for r in on_task if r.algo == algo]
             if not group:
                 continue
             where = f"figure 4: {algo} on {task}"
@@ -209,14 +239,27 @@ def figure4(runs: list[Run], seed: int, reps: int) -> tuple[Figure, list[Problem
                 _draw(ax, curve, colors[algo])
             else:
                 problems.append(Problem("no score", where, "no complete evaluation to plot"))
+            ref = [r for r in references if r.task == task and r.algo == algo]
+            if ref:
+                label = f"{algo_name(algo)} (reference)"
+                curve, _ = learning_curve(ref, label, where + " (reference)", rng, reps)
+                shown = curve.frames <= last
+                ax.plot(
+                    curve.frames[shown],
+                    curve.mean[shown],
+                    label=label,
+                    color=colors[algo],
+                    linewidth=1.2,
+                    linestyle="--",
+                )
         _decorate(ax, task)
         ax.set_ylabel("episode return")
     for ax in axes[len(tasks) :]:
         fig.delaxes(ax)
     labels_seen: dict[str, object] = {}
     for ax in fig.axes:
-        for line in ax.get_lines():
-            labels_seen.setdefault(line.get_label(), line)
+        for handle, label in zip(*ax.get_legend_handles_labels()):
+            labels_seen.setdefault(label, handle)
     handles = list(labels_seen.values())
     fig.legend(handles, list(labels_seen), loc="outside lower center", ncol=min(len(handles), 7))
     fig.suptitle("Figure 4: evaluation return (mean, 95% bootstrap band over seeds)")
@@ -306,8 +349,16 @@ def ablation_figure(
     return fig, problems
 
 
-def make_figure(runs: list[Run], figure: str, seed: int, reps: int) -> tuple[Figure, list[Problem]]:
-    """Draw `figure` ('4' from plain runs, an ablation from all usable runs)."""
+def make_figure(
+    runs: list[Run],
+    figure: str,
+    seed: int,
+    reps: int,
+    references: list[Run] | None = None,
+    bands: dict[str, Band] | None = None,
+) -> tuple[Figure, list[Problem]]:
+    """Draw `figure` ('4' from plain runs, with `references` and random `bands` if given; an
+    ablation from all usable runs)."""
     if figure == "4":
-        return figure4([r for r in runs if r.variant == ""], seed, reps)
+        return figure4([r for r in runs if r.variant == ""], seed, reps, references, bands)
     return ablation_figure(runs, figure, seed, reps)

@@ -31,6 +31,7 @@ Folders under hidden folders (`.old/`, `.submitit/`, `.harness/`) are never runs
 
 from __future__ import annotations
 
+import csv
 import datetime as dt
 import fcntl
 import os
@@ -177,6 +178,15 @@ class RunFolder:
                 pass
         return rows
 
+    def last_eval_frame(self) -> int | None:
+        """The frame of eval.csv's last row, or None when it has none."""
+        try:
+            with open(self.eval_file) as f:
+                rows = list(csv.DictReader(f))
+            return int(rows[-1]["frame"]) if rows else None
+        except (OSError, KeyError, ValueError):
+            return None
+
     def is_done(self) -> bool:
         """Trained to its budget: status says done and no `--extend` has raised the budget."""
         status = self.status()
@@ -211,6 +221,12 @@ class RunFolder:
             running = attempts and "end" not in attempts[-1] and not _gone(attempts[-1])
             if running:
                 state = "running"
+            elif not attempts and not self.has_checkpoint() and self.last_eval_frame() is not None:
+                # Only the curves and config (results/reference/): done if they reach the budget.
+                budget = self.budget()
+                state = (
+                    "done" if budget is not None and self.last_eval_frame() >= budget else "stopped"
+                )
             elif self.has_checkpoint() or self.curve_rows():
                 state = "stopped"
             else:
@@ -243,7 +259,9 @@ class RunFolder:
             task=task,
             seed=seed,
             state=state,
-            frames_done=status.get("frames_done"),
+            frames_done=status.get(
+                "frames_done", self.last_eval_frame() if state == "done" else None
+            ),
             frames_total=frames_total,
             last_return=status.get("last_eval_return"),
             log=self.log(entry),
