@@ -101,5 +101,5 @@ def test_a_copy_of_a_finished_runs_curves_reads_as_done(tmp_path):
     done = write_run(tmp_path, "drq", TASK, 0, curves([1, 2, 3]), state=None, frames_total=20_000)
     short = write_run(tmp_path, "drq", TASK, 1, curves([1, 2]), state=None, frames_total=20_000)
     record = RunFolder(done).record()
-    assert (record.state, record.frames_done) == ("done", 20_000)
+    assert (record.state, record.frames_done, record.last_return) == ("done", 20_000, 3.0)
     assert RunFolder(short).record().state == "stopped"

@@ -21,7 +21,7 @@ from harness.aggregate.compare import render_csv as compare_csv
 from harness.aggregate.compare import render_markdown as compare_markdown
 from harness.aggregate.compare import render_text as compare_text
 from harness.aggregate.output import write_text
-from harness.aggregate.references import REFERENCE_ROOT, load_band
+from harness.aggregate.references import REFERENCE_ROOT, bands_for
 from harness.aggregate.results import (
     FrameChoice,
     Problem,
@@ -167,11 +167,7 @@ def run_plot(args: argparse.Namespace) -> int:
         if not args.reference.is_dir():
             raise UserError(f"--reference '{args.reference}' is not a folder of reference runs")
         references = [r for r in load_results(args.reference).plain if r.variant == ""]
-    bands = {}
-    for task in {r.task for r in results.usable}:
-        band = load_band(args.random_policy, task, required=False)
-        if band is not None:
-            bands[task] = band
+    bands = bands_for({r.task for r in results.usable}, args.random_policy)
     figures = FIGURES if args.figure == "all" else (args.figure,)
     problems: list[Problem] = list(results.problems)
     written = []

@@ -71,3 +71,9 @@ def load_band(root: Path, task: str, required: bool = True) -> Band | None:
         raise UserError(f"'{path}' holds {len(returns)} episodes; the band needs 2 or more")
     r = np.asarray(returns)
     return Band(task, float(r.mean()), float(r.std(ddof=1)), len(r))
+
+
+def bands_for(tasks, root: Path = REFERENCE_ROOT) -> dict[str, Band]:
+    """The random policy's band of each of `tasks` that has one under `root`."""
+    found = {task: load_band(root, task, required=False) for task in tasks}
+    return {task: band for task, band in found.items() if band is not None}

@@ -178,14 +178,23 @@ class RunFolder:
                 pass
         return rows
 
-    def last_eval_frame(self) -> int | None:
-        """The frame of eval.csv's last row, or None when it has none."""
+    def last_evaluation(self) -> tuple[int, float] | None:
+        """eval.csv's last evaluation: its frame and mean return, or None when it has none."""
         try:
             with open(self.eval_file) as f:
                 rows = list(csv.DictReader(f))
-            return int(rows[-1]["frame"]) if rows else None
+            if not rows:
+                return None
+            frame = int(rows[-1]["frame"])
+            returns = [float(r["return"]) for r in rows if int(r["frame"]) == frame]
+            return frame, sum(returns) / len(returns)
         except (OSError, KeyError, ValueError):
             return None
+
+    def last_eval_frame(self) -> int | None:
+        """The frame of eval.csv's last row, or None when it has none."""
+        last = self.last_evaluation()
+        return last[0] if last else None
 
     def is_done(self) -> bool:
         """Trained to its budget: status says done and no `--extend` has raised the budget."""
@@ -242,6 +251,7 @@ class RunFolder:
         ):
             state = "lost"
         algo, variant, task, seed = _identity(self.path, config, entry)
+        copied = self.last_evaluation() if state == "done" and not status else None
         frames_total = (
             ((config or {}).get("train") or {}).get("frames")
             or status.get("frames_total")
@@ -259,11 +269,9 @@ class RunFolder:
             task=task,
             seed=seed,
             state=state,
-            frames_done=status.get(
-                "frames_done", self.last_eval_frame() if state == "done" else None
-            ),
+            frames_done=status.get("frames_done", copied[0] if copied else None),
             frames_total=frames_total,
-            last_return=status.get("last_eval_return"),
+            last_return=status.get("last_eval_return", copied[1] if copied else None),
             log=self.log(entry),
             error=error,
             config=config,
