@@ -10,15 +10,17 @@ export MUJOCO_GL ?= egl
 setup:
 	bash scripts/setup.sh
 
-# The main job: DrQ and SMuCo side by side on cartpole-swingup (cpu preset, one core each,
-# DEMO_FRAMES frames, an evaluation every 5k), then their learning curves.
-DEMO_FRAMES ?= 10000
+# The main job: DrQ on cartpole-swingup, 2 seeds, one per core, DEMO_FRAMES frames of the cpu
+# preset with 32-pixel images and 16-filter convs (about 4 times faster an update than the
+# preset's 48 px and 32 filters), then its curves beside the committed reference runs of the
+# same command and the random policy's band, and its returns beside the references.
+DEMO_FRAMES ?= 100000
+DEMO_SETTINGS ?= --set render_size=32 --set num_filters=16 --set pad=2
 demo: setup
-	$(VENV)/bin/harness run --algo drq,smuco --task dmc/cartpole-swingup --preset cpu --seeds 1 \
-		--frames $(DEMO_FRAMES) --set eval_every_frames=5000 --executor local --threads 1 --out $(OUT)
-	$(VENV)/bin/harness plot $(OUT) --figure 4 --out $(OUT)/figures
-	@echo "evaluation curves: $(OUT)/drq/dmc/cartpole-swingup/seed_0/eval.csv,"
-	@echo "  $(OUT)/smuco/dmc/cartpole-swingup/seed_0/eval.csv and the figure in $(OUT)/figures/"
+	$(VENV)/bin/harness run --algo drq --task dmc/cartpole-swingup --preset cpu --seeds 2 \
+		--frames $(DEMO_FRAMES) $(DEMO_SETTINGS) --executor local --threads 1 --out $(OUT)
+	$(VENV)/bin/harness plot $(OUT) --figure 4 --reference results/reference/demo --out $(OUT)/figures
+	$(VENV)/bin/harness validate $(OUT) --against results/reference/demo
 
 test: setup
 	$(VENV)/bin/ruff check .
