@@ -68,7 +68,9 @@ def test_failed_run_is_kept_apart_with_its_error(tmp_path):
 
 
 def test_a_run_without_status_but_with_curves_is_stopped(tmp_path):
-    write_run(tmp_path, "drq", "dmc/cheetah-run", 0, GRID, state=None)
+    """Curves short of the budget and no status: stopped. (Curves that reach it are a copy of
+    a finished run, as in results/reference/: done; tests/test_validate.py.)"""
+    write_run(tmp_path, "drq", "dmc/cheetah-run", 0, GRID, state=None, frames_total=10**6)
     results = load_results(tmp_path)
     assert results.runs[0].state == "stopped" and kinds(results) == ["stopped"]
     assert len(results.usable) == 1
