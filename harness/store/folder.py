@@ -191,11 +191,6 @@ class RunFolder:
         except (OSError, KeyError, ValueError):
             return None
 
-    def last_eval_frame(self) -> int | None:
-        """The frame of eval.csv's last row, or None when it has none."""
-        last = self.last_evaluation()
-        return last[0] if last else None
-
     def is_done(self) -> bool:
         """Trained to its budget: status says done and no `--extend` has raised the budget."""
         status = self.status()
@@ -222,6 +217,7 @@ class RunFolder:
         attempts = job.get("attempts") or []
         job_id = (attempts[-1].get("job_id") if attempts else None) or entry.get("job_id")
         state = status.get("state")
+        copied: tuple[int, float] | None = None  # (frame, return) of a copy's last evaluation
         if state == "done" and not self.is_done():
             state = "stopped"
         elif state == "running" and attempts and _gone(attempts[-1]):
@@ -230,12 +226,10 @@ class RunFolder:
             running = attempts and "end" not in attempts[-1] and not _gone(attempts[-1])
             if running:
                 state = "running"
-            elif not attempts and not self.has_checkpoint() and self.last_eval_frame() is not None:
+            elif not attempts and not self.has_checkpoint() and (copied := self.last_evaluation()):
                 # Only the curves and config (results/reference/): done if they reach the budget.
                 budget = self.budget()
-                state = (
-                    "done" if budget is not None and self.last_eval_frame() >= budget else "stopped"
-                )
+                state = "done" if budget is not None and copied[0] >= budget else "stopped"
             elif self.has_checkpoint() or self.curve_rows():
                 state = "stopped"
             else:
@@ -251,7 +245,7 @@ class RunFolder:
         ):
             state = "lost"
         algo, variant, task, seed = _identity(self.path, config, entry)
-        copied = self.last_evaluation() if state == "done" and not status else None
+        copied = copied if state == "done" else None
         frames_total = (
             ((config or {}).get("train") or {}).get("frames")
             or status.get("frames_total")
