@@ -2,9 +2,9 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
-from algorithms import drq, rad, smuco
+from algorithms import drq, pisac, rad, smuco
 
 
 @dataclass(frozen=True)
@@ -17,11 +17,22 @@ class AlgorithmEntry:
     """Overrides per preset name (`paper`, `cpu`, `debug`)."""
     task_overrides: dict[str, dict]
     """Per-task settings from the algorithm's paper, applied under every preset."""
+    preset_task_overrides: dict[str, dict[str, dict]] = field(default_factory=dict)
+    """Per-task settings under one preset alone: preset name -> task id -> settings, applied
+    above `task_overrides` (so a `cpu` preset can shrink a paper's per-task value) and below
+    `--frames` and `--set`; `harness.config.resolve` checks the names."""
 
 
 ALGORITHMS: dict[str, AlgorithmEntry] = {
     "rad": AlgorithmEntry(rad.RADConfig, rad.RADAgent, rad.PRESETS, rad.TASK_OVERRIDES),
     "drq": AlgorithmEntry(drq.DrQConfig, drq.DrQAgent, drq.PRESETS, drq.TASK_OVERRIDES),
+    "pisac": AlgorithmEntry(
+        pisac.PISACConfig,
+        pisac.PISACAgent,
+        pisac.PRESETS,
+        pisac.TASK_OVERRIDES,
+        pisac.PRESET_TASK_OVERRIDES,
+    ),
     "smuco": AlgorithmEntry(
         smuco.SMuCoConfig, smuco.SMuCoAgent, smuco.PRESETS, smuco.TASK_OVERRIDES
     ),

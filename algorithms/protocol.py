@@ -11,7 +11,13 @@ from algorithms.common.replay import Replay
 
 
 class AgentConfig(Protocol):
-    """Fields the training loop reads from any algorithm's config."""
+    """Fields the training loop reads from any algorithm's config.
+
+    Optional, read with `getattr(cfg, name, default)`:
+
+    - `pretrain_updates: int` (0 if absent): N > 0 makes the loop call `Agent.pretrain` N
+      times once the seed steps are done (see there).
+    """
 
     render_size: int  # pixels per side the environment renders
     frame_stack: int  # frames stacked per view
@@ -31,6 +37,14 @@ class Agent(Protocol):
     def update(self, replay: Replay, step: int) -> dict[str, float]:
         """One learning step at agent step `step`; returns scalar metrics."""
         ...
+
+    # Optional: `pretrain(self, replay: Replay, i: int) -> dict[str, float]`, one
+    # representation-only update (PI-SAC's CEB-only updates, SLAC's model-only updates),
+    # called only when the config's `pretrain_updates` N > 0: for i = 0..N-1 in order, once,
+    # after the seed steps' transitions are in the replay and before the first `update` and
+    # the next `act`. A resumed run goes on from the first i not done (the loop's counters
+    # keep it); the metrics must be finite (they are checked, not logged). Not a protocol
+    # member, so that agents without a pretraining phase need not define it.
 
     def features(self, obs: np.ndarray) -> torch.Tensor:
         """The representation the agent's critic reads, for a batch of uint8 observations

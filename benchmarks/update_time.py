@@ -1,4 +1,6 @@
-"""Seconds per agent update, per algorithm and preset, on a replay of random frames.
+"""Seconds per agent update, per algorithm and preset, on a replay of random frames, and
+the floating-point operations of one update (matmuls and convolutions, forward and backward,
+as torch.utils.flop_counter counts them).
 
 python benchmarks/update_time.py [--algo drq,rad] [--preset cpu,paper] [--threads 1,2]
 """
@@ -11,6 +13,7 @@ import time
 
 import numpy as np
 import torch
+from torch.utils.flop_counter import FlopCounterMode
 
 from algorithms import ALGORITHMS
 from algorithms.common.replay import Replay
@@ -37,6 +40,8 @@ def bench(algo: str, preset: str, threads: int, updates: int, task: str) -> dict
     for step in range(4, 4 + updates):
         agent.update(replay, step)
     per_update = (time.perf_counter() - start) / updates
+    with FlopCounterMode(display=False) as counter:
+        agent.update(replay, 4 + updates)
     return {
         "algo": algo,
         "preset": preset,
@@ -44,6 +49,7 @@ def bench(algo: str, preset: str, threads: int, updates: int, task: str) -> dict
         "batch": agent_cfg.batch_size,
         "image": size,
         "s_per_update": per_update,
+        "gflop": counter.get_total_flops() / 1e9,
     }
 
 
@@ -59,15 +65,15 @@ def main() -> None:
         f"# {platform.processor() or platform.machine()}, torch {torch.__version__}, "
         f"{torch.get_num_threads()} threads available"
     )
-    print("| algo | preset | threads | batch | render px | s/update |")
-    print("|---|---|---|---|---|---|")
+    print("| algo | preset | threads | batch | render px | s/update | GFLOP/update |")
+    print("|---|---|---|---|---|---|---|")
     for preset in args.preset.split(","):
         for algo in args.algo.split(","):
             for threads in map(int, args.threads.split(",")):
                 r = bench(algo, preset, threads, args.updates, args.task)
                 print(
                     f"| {r['algo']} | {r['preset']} | {r['threads']} | {r['batch']} | {r['image']} | "
-                    f"{r['s_per_update']:.4f} |",
+                    f"{r['s_per_update']:.4f} | {r['gflop']:.1f} |",
                     flush=True,
                 )
 

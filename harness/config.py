@@ -1,8 +1,11 @@
 """Resolving a run's full config from algorithm, task, preset and `--set` overrides.
 
 Order of precedence, lowest first: the dataclass defaults (each paper's settings), the preset's
-loop settings, the algorithm's preset, the algorithm's per-task settings, `--frames`, `--set`.
-The resolved config is frozen and never mutated afterwards.
+loop settings (`TRAIN_PRESETS`), the algorithm's preset (`PRESETS`), the algorithm's per-task
+settings (`TASK_OVERRIDES`, under every preset), the algorithm's per-task settings under this
+preset alone (`AlgorithmEntry.preset_task_overrides`), `--frames`, `--set`. Each layer may set
+loop keys (`TrainConfig`) and agent keys alike. The resolved config is frozen and never mutated
+afterwards.
 """
 
 from __future__ import annotations
@@ -15,7 +18,7 @@ import typing
 from dataclasses import dataclass
 from functools import cache
 
-from algorithms import ALGORITHMS
+from algorithms import ALGORITHMS, AlgorithmEntry
 from harness.errors import UserError
 from tasks import SUITES, TASKS
 
@@ -183,6 +186,30 @@ def check_tasks(tasks: list[str] | None, suites: list[str] | None) -> list[str]:
     return list(dict.fromkeys(out))
 
 
+def check_preset_task_overrides(algo: str, entry: AlgorithmEntry) -> None:
+    """The preset names, task ids and keys of an algorithm's `preset_task_overrides` exist."""
+    table = entry.preset_task_overrides
+    keys = [*field_types(TrainConfig), *field_types(entry.config)] if table else []
+    for preset, tasks in table.items():
+        if preset not in PRESET_NAMES:
+            raise UserError(
+                f"{algo}: preset_task_overrides names unknown preset {preset!r}; "
+                f"valid presets: {', '.join(PRESET_NAMES)}"
+            )
+        for task, settings in tasks.items():
+            if task not in TASKS:
+                raise UserError(
+                    f"{algo}: preset_task_overrides[{preset!r}] names unknown task {task!r}; "
+                    f"valid tasks: {', '.join(TASKS)}"
+                )
+            for key in settings:
+                if key not in keys:
+                    raise UserError(
+                        f"{algo}: preset_task_overrides[{preset!r}][{task!r}] sets unknown "
+                        f"config key {key!r}; valid keys: {', '.join(keys)}"
+                    )
+
+
 def resolve(
     algo: str,
     task: str,
@@ -194,6 +221,7 @@ def resolve(
     check_names([algo], preset)
     check_tasks([task], None)
     entry = ALGORITHMS[algo]
+    check_preset_task_overrides(algo, entry)
     train_types, agent_types = field_types(TrainConfig), field_types(entry.config)
     overrides = dict(overrides or {})
     for key in overrides:
@@ -203,7 +231,12 @@ def resolve(
 
     train_values: dict = dict(TRAIN_PRESETS[preset])
     agent_values: dict = {}
-    for layer in (entry.presets.get(preset, {}), entry.task_overrides.get(task, {})):
+    layers = (
+        entry.presets.get(preset, {}),
+        entry.task_overrides.get(task, {}),
+        entry.preset_task_overrides.get(preset, {}).get(task, {}),
+    )
+    for layer in layers:
         for key, value in layer.items():
             (train_values if key in train_types else agent_values)[key] = value
     if frames is not None:

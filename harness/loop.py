@@ -6,16 +6,22 @@ of `eval_episodes` episodes with the policy's mean action at frame 0 and every
 checkpoints fall on episode ends (budgets are whole episodes), so a resumed run restarts a
 fresh episode from exactly the state it saved: no evaluation point is lost or repeated.
 
+An agent whose config sets `pretrain_updates` N > 0 gets a pretraining phase: once the seed
+steps are in the replay, before the first update and the next action, `agent.pretrain(replay,
+i)` for i = 0..N-1 (representation-only updates); the counters keep how many are done, so a
+stopped or resumed run neither repeats nor skips one, and status.json shows the count.
+
 A `StopRequest` (the Slurm executor sets one from its preemption signal) is taken after the
-agent step it interrupted (an evaluation in progress first finishes and is checkpointed): the
-loop saves a checkpoint that also keeps the episode in progress (the environment's own state,
-the observation, the episode's return and metric sums; the replay keeps its open episode) and
-`train()` returns "stopped". A run resumed from it goes on with the same episode exactly as
-if it had never stopped.
+agent step or pretraining update it interrupted (an evaluation in progress first finishes and
+is checkpointed): the loop saves a checkpoint that also keeps the episode in progress (the
+environment's own state, the observation, the episode's return and metric sums; the replay
+keeps its open episode) and `train()` returns "stopped". A run resumed from it goes on with
+the same episode exactly as if it had never stopped.
 
 The loop prints nothing: what it has done is in the run folder, status.json rewritten at each
 training episode's end with the frames trained and that episode's frames/s, which the
-executors' progress lines read (`harness.executors.progress`).
+executors' progress lines read (`harness.executors.progress`), and every 100 pretraining
+updates with `pretrain_done` and `pretrain_total`.
 """
 
 from __future__ import annotations
@@ -45,7 +51,7 @@ class NonFiniteLoss(RuntimeError):
 class StopRequest:
     """A request to checkpoint and stop, safe to make from a signal handler: `set()` only sets
     a flag (no lock, so a signal that interrupts it cannot deadlock), which the loop reads once
-    per agent step."""
+    per agent step and after each pretraining update."""
 
     def __init__(self) -> None:
         self.requested = False
@@ -68,6 +74,8 @@ class Counters:
     next_eval: int = 0
     eval_rows: list[dict] = field(default_factory=list)
     train_rows: int = 0
+    pretrain_done: int = 0
+    """The agent's pretraining updates done (`pretrain_updates`); 0 in older checkpoints."""
 
 
 @dataclass
@@ -214,9 +222,12 @@ class _Run:
         self.action_rng = np.random.default_rng(cfg.seed + 1)
         self.counters = Counters()
         self.episode: Episode | None = None
+        self.pretrain_total = int(getattr(cfg.agent, "pretrain_updates", 0) or 0)
+        """N: the agent's pretraining updates once the seed steps are done (0: none)."""
         self.train_columns = [*store.TRAIN_COLUMNS, *self.agent.metrics]
         self._restore()
-        self._saved_step = self.counters.step if self.folder.has_checkpoint() else None
+        self._saved = self._position() if self.folder.has_checkpoint() else None
+        """Where the last checkpoint this process saved or loaded stands (`_position`)."""
         self.stop = stop or StopRequest()
         self.stop.counters = self.counters
         self.writer = None
@@ -234,6 +245,11 @@ class _Run:
         """The last training episode's frames per second in this process."""
 
     # -- checkpoints
+    def _position(self) -> tuple[int, int]:
+        """How far the run is: agent steps and pretraining updates (a stop in the pretraining
+        moves the second alone)."""
+        return self.counters.step, self.counters.pretrain_done
+
     def _restore(self) -> None:
         if not self.folder.has_checkpoint():
             return  # train() has refused to start over curves without a checkpoint
@@ -271,7 +287,7 @@ class _Run:
             "episode": _plain(episode),
         }
         self.folder.save_checkpoint(ckpt)
-        self._saved_step = c.step
+        self._saved = self._position()
         # eval.csv follows the checkpoint: a kill between the two is repaired on resume.
         self.folder.write_eval(c.eval_rows)
 
@@ -294,8 +310,14 @@ class _Run:
 
     def write_progress(self) -> None:
         """status.json as the last `write_status` left it, with the frames trained so far and
-        the last episode's frames/s (what the executors' progress lines show)."""
+        the last episode's frames/s (what the executors' progress lines show), and for an agent
+        that pretrains, its pretraining updates done and their number."""
         progress = {"frames_trained": self.counters.frame, "fps": self.fps}
+        if self.pretrain_total > 0:
+            progress |= {
+                "pretrain_done": self.counters.pretrain_done,
+                "pretrain_total": self.pretrain_total,
+            }
         self.folder.write_status(self.status | progress)
 
     # -- the loop
@@ -314,7 +336,7 @@ class _Run:
             if c.frame >= self.total:
                 break
             if self.stop.requested or not self.train_episode():
-                if self._saved_step != c.step:  # between episodes, after no evaluation
+                if self._saved != self._position():  # not saved where it stands
                     self._checkpoint()
                     self.write_status("running")
                 return "stopped"
@@ -323,7 +345,8 @@ class _Run:
 
     def train_episode(self) -> bool:
         """Trains one episode, or the rest of the one a checkpoint kept; returns False when a
-        stop request is taken in its middle (it stays open, for the checkpoint to keep)."""
+        stop request is taken in its middle, pretraining included (it stays open, for the
+        checkpoint to keep)."""
         c, cfg = self.counters, self.cfg
         if self.episode is None:
             obs, _ = self.env.reset()
@@ -332,6 +355,13 @@ class _Run:
         ep, start = self.episode, time.perf_counter()
         done = False
         while not done:
+            if c.step >= cfg.agent.seed_steps and c.pretrain_done < self.pretrain_total:
+                began = time.perf_counter()
+                finished = self.pretrain()
+                start += time.perf_counter() - began  # the episode's frames/s leaves it out
+                if not finished:
+                    ep.seconds += time.perf_counter() - start
+                    return False
             if c.step < cfg.agent.seed_steps:
                 action = self.action_rng.uniform(-1.0, 1.0, self.action_dim).astype(np.float32)
             else:
@@ -370,6 +400,28 @@ class _Run:
             for key, value in row.items():
                 if key not in ("frame", "step", "episode"):
                     self.writer.add_scalar(f"train/{key}", value, c.frame)
+        return True
+
+    def pretrain(self) -> bool:
+        """The agent's pretraining updates still to do, after the seed steps and before the
+        first update; returns False when a stop request is taken after one of them (the
+        checkpoint keeps how many are done). status.json follows every 100."""
+        c, total = self.counters, self.pretrain_total
+        self.write_progress()
+        while c.pretrain_done < total:
+            i = c.pretrain_done
+            metrics = self.agent.pretrain(self.replay, i)
+            for key, value in metrics.items():
+                if not math.isfinite(value):
+                    raise NonFiniteLoss(
+                        f"{key}={value} in pretraining update {i} of {total} "
+                        f"(step {c.step}, frame {c.frame})"
+                    )
+            c.pretrain_done = i + 1
+            if c.pretrain_done % 100 == 0 or c.pretrain_done == total:
+                self.write_progress()
+            if self.stop.requested:
+                return False  # the loop's checkpoint and status follow
         return True
 
     def _append_train_row(self, row: dict) -> None:

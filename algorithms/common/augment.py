@@ -40,13 +40,35 @@ def center_crop(x: torch.Tensor, size: int) -> torch.Tensor:
     return x[..., top : top + size, left : left + size]
 
 
+def symmetric_pad(x: torch.Tensor, pad: int) -> torch.Tensor:
+    """Mirror-pads the last two axes by `pad`, the edge pixel included (TensorFlow's
+    'SYMMETRIC' mode; torch's 'reflect' leaves the edge out)."""
+    if pad == 0:
+        return x
+    x = torch.cat([x[..., :pad].flip(-1), x, x[..., -pad:].flip(-1)], dim=-1)
+    return torch.cat([x[..., :pad, :].flip(-2), x, x[..., -pad:, :].flip(-2)], dim=-2)
+
+
+PAD_MODES = ("replicate", "symmetric")
+
+
 def random_shift(
-    x: torch.Tensor, pad: int, generator: torch.Generator | None = None
+    x: torch.Tensor,
+    pad: int,
+    generator: torch.Generator | None = None,
+    mode: str = "replicate",
 ) -> torch.Tensor:
-    """DrQ's shift (Kostrikov et al., 2020): replicate-pad by `pad`, crop back to H x W."""
+    """A random shift by up to `pad` pixels: pad, then crop back to H x W at a random offset
+    per image (both axes drawn apart). DrQ (Kostrikov et al., 2020) pads by replicating the
+    edge; PI-SAC's reference mirrors it (`mode="symmetric"`)."""
     flat, lead = _flat(x)
     h = flat.shape[-2]
-    padded = F.pad(flat.float(), (pad, pad, pad, pad), mode="replicate")
+    if mode == "replicate":
+        padded = F.pad(flat.float(), (pad, pad, pad, pad), mode="replicate")
+    elif mode == "symmetric":
+        padded = symmetric_pad(flat.float(), pad)
+    else:
+        raise ValueError(f"unknown pad mode {mode!r}; valid: {', '.join(PAD_MODES)}")
     return random_crop(padded, h, generator).reshape(*lead, *flat.shape[-3:])
 
 
