@@ -213,6 +213,34 @@ def variance_scaling_(weight: torch.Tensor, scale: float) -> None:
     nn.init.trunc_normal_(weight, std=std, a=-2 * std, b=2 * std)
 
 
+class _FRNFunction(torch.autograd.Function):
+    """FRN and TLU in one op with a hand-written backward: autograd's graph of the same
+    formula (a mean, an rsqrt, two products, a maximum) costs about twice as much here,
+    most of it in `maximum`'s backward. At a tie y = tau the gradient goes to y, as
+    TensorFlow's `tf.maximum` sends it to its first argument (torch's splits it)."""
+
+    @staticmethod
+    def forward(ctx, x, gamma, beta, tau, eps: float):
+        r = torch.rsqrt(x.square().mean(dim=(-2, -1), keepdim=True) + eps)
+        xn = x * r
+        y = torch.addcmul(beta, gamma, xn)
+        keep = y >= tau
+        ctx.save_for_backward(xn, r, gamma, keep)
+        return torch.where(keep, y, tau)
+
+    @staticmethod
+    def backward(ctx, grad):
+        xn, r, gamma, keep = ctx.saved_tensors
+        gy = grad * keep
+        g_tau = (grad - gy).sum(dim=(0, 2, 3), keepdim=True)
+        g_beta = gy.sum(dim=(0, 2, 3), keepdim=True)
+        g_gamma = (gy * xn).sum(dim=(0, 2, 3), keepdim=True)
+        g_xn = gy * gamma
+        # d(x r)/dx with r = (mean(x^2) + eps)^(-1/2): r (g - xn mean(g xn)) per image, channel.
+        g_x = r * (g_xn - xn * (g_xn * xn).mean(dim=(-2, -1), keepdim=True))
+        return g_x, g_gamma, g_beta, g_tau, None
+
+
 class FRN(nn.Module):
     """Filter response normalisation with a thresholded linear unit (Singh and Krishnan,
     2020): y = max(gamma * x / sqrt(mean_hw(x^2) + eps) + beta, tau), per channel."""
@@ -225,9 +253,7 @@ class FRN(nn.Module):
         self.tau = nn.Parameter(torch.zeros(1, channels, 1, 1))
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        nu2 = x.pow(2).mean(dim=(-2, -1), keepdim=True)
-        x = x * torch.rsqrt(nu2 + self.eps)
-        return torch.maximum(self.gamma * x + self.beta, self.tau)
+        return _FRNFunction.apply(x, self.gamma, self.beta, self.tau, self.eps)
 
 
 class FRNEncoder(nn.Module):

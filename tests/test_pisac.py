@@ -125,6 +125,19 @@ def test_frn_follows_its_formula():
     np.testing.assert_allclose(frn(x).detach().numpy(), expected, rtol=1e-5, atol=1e-6)
 
 
+def test_frn_backward_is_the_formulas_gradient_with_ties_going_to_y():
+    torch.manual_seed(0)
+    args = [torch.randn(*shape, dtype=torch.float64, requires_grad=True) for shape in
+            ((3, 4, 5, 6), (1, 4, 1, 1), (1, 4, 1, 1), (1, 4, 1, 1))]  # fmt: skip
+    assert torch.autograd.gradcheck(lambda *a: pisac._FRNFunction.apply(*a, 1e-6), args)
+    # A tie: beta = tau and an all-zero image, so y = tau everywhere; TensorFlow's maximum
+    # sends the gradient to its first argument, y, hence to beta and none to tau.
+    frn = pisac.FRN(2)
+    out = frn(torch.zeros(1, 2, 3, 3))
+    out.sum().backward()
+    assert torch.all(frn.beta.grad == 9) and torch.all(frn.tau.grad == 0)
+
+
 def test_symmetric_pad_matches_numpy_and_the_shift_keeps_the_size():
     x = torch.arange(2 * 3 * 5 * 5, dtype=torch.float32).reshape(2, 3, 5, 5)
     expected = np.pad(x.numpy(), ((0, 0), (0, 0), (2, 2), (2, 2)), mode="symmetric")
