@@ -12,10 +12,13 @@ setup:
 
 # The main job: DrQ on cartpole-swingup, 2 seeds, one per core, DEMO_FRAMES frames of the cpu
 # preset with 32-pixel images and 16-filter convs (about 4 times faster an update than the
-# preset's 48 px and 32 filters), then its curves beside the committed reference runs of the
-# same command and the random policy's band, and its returns beside the references.
-DEMO_FRAMES ?= 100000
-DEMO_SETTINGS ?= --set render_size=32 --set num_filters=16 --set pad=2
+# preset's 48 px and 32 filters) and evaluations of 10 episodes every 20k frames (as many
+# episodes as 5 every 10k, with a narrower random band), then its curves beside the committed
+# reference runs of the same command and the random policy's band, and its returns beside
+# the references.
+DEMO_FRAMES ?= 80000
+DEMO_SETTINGS ?= --set render_size=32 --set num_filters=16 --set pad=2 \
+	--set eval_every_frames=20000 --set eval_episodes=10
 demo: setup
 	$(VENV)/bin/harness run --algo drq --task dmc/cartpole-swingup --preset cpu --seeds 2 \
 		--frames $(DEMO_FRAMES) $(DEMO_SETTINGS) --executor local --threads 1 --out $(OUT)
