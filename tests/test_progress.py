@@ -66,6 +66,13 @@ def test_a_line_says_frames_speed_return_and_time_left(tmp_path):
         "drq dmc/cartpole-swingup seed 4  2000/2000 frames  return 12.3  done"
     )
     assert [duration(s) for s in (42, 185, 7028)] == ["42s", "3m05s", "1h57m"]
+    pretraining = folder(tmp_path, "pisac", seed=5, frames=100000)
+    pretraining.write_status(running(2000, 280.0) | {"pretrain_done": 300, "pretrain_total": 1000})
+    assert line(pretraining.record()) == (
+        "pisac dmc/cartpole-swingup seed 5    2000/100000 frames  pretraining 300/1000 updates"
+    )
+    pretraining.write_status(running(3000, 25.0) | {"pretrain_done": 1000, "pretrain_total": 1000})
+    assert line(pretraining.record()).endswith("3000/100000 frames  25 frames/s  1h04m left")
 
 
 def test_lines_of_several_runs_line_up(tmp_path):

@@ -44,13 +44,18 @@ def duration(seconds: float) -> str:
 
 def line(record: store.RunRecord, label_width: int = 0) -> str:
     """One run's progress: its label, frames trained of its budget, frames/s, the last
-    evaluation's return and the time left (or `starting` until an episode ended, `done`)."""
+    evaluation's return and the time left (or `starting` until an episode ended, `done`);
+    during a pretraining phase, its updates done of their number instead."""
     label = record.label.ljust(label_width)
     if record.frames_trained is None:
         return f"{label}  starting"
     total = record.frames_total
     width = len(str(total)) if total else 0
     parts = [label, f"{record.frames_trained:>{width}}/{total or '?'} frames"]
+    pre_done, pre_total = record.status.get("pretrain_done"), record.status.get("pretrain_total")
+    if record.state == "running" and pre_total and pre_done is not None and pre_done < pre_total:
+        # The loop's pretraining phase: representation updates, no frames (harness.loop).
+        return "  ".join([*parts, f"pretraining {pre_done}/{pre_total} updates"])
     fps = record.fps if record.state == "running" else None  # else an earlier process's
     if fps:
         parts.append(f"{fps:.0f} frames/s" if fps >= 10 else f"{fps:.1f} frames/s")
