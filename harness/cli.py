@@ -305,10 +305,24 @@ def cmd_list(args: argparse.Namespace) -> int:
 
     print("loop config keys (all algorithms):")
     show(TrainConfig, TRAIN_PRESETS)
+
+    def settings(values: dict) -> str:
+        return ", ".join(f"{k}={v!r}" for k, v in values.items())
+
     for name in algos:
         entry = ALGORITHMS[name]
         print(f"{name} config keys:")
         show(entry.config, entry.presets)
+        if entry.task_overrides:
+            print(f"{name} per-task settings (every preset):")
+            for task, values in entry.task_overrides.items():
+                print(f"    {task:28s} {settings(values)}")
+        for preset, tasks in entry.preset_task_overrides.items():
+            print(
+                f"{name} per-task settings under {preset} (above those; action_repeat=0: the task's):"
+            )
+            for task, values in tasks.items():
+                print(f"    {task:28s} {settings(values)}")
     return 0
 
 

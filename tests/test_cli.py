@@ -1,5 +1,7 @@
 """Bad input: one clear line naming the bad value and the valid choices, exit 2, nothing written."""
 
+import re
+
 import pytest
 
 BASE = ("run", "--preset", "debug", "--no-progress")
@@ -87,6 +89,17 @@ def test_list_shows_algorithms_tasks_presets_and_keys(cli):
         assert needle in text, needle
     # every field's docstring is printed under it
     assert "K: shifts of the next observation averaged" in text
+    # per-task settings, and those of one preset, with their task
+    pisac = cli("list", "--algo", "pisac", check=True).stdout
+    assert "pisac per-task settings (every preset):" in pisac
+    assert re.search(
+        r"dmc/cheetah-run +action_repeat=4, seed_steps=10000, pretrain_updates=10000", pisac
+    )
+    assert "pisac per-task settings under cpu" in pisac
+    assert re.search(
+        r"dmc/cartpole-swingup +action_repeat=0, seed_steps=250, pretrain_updates=1000", pisac
+    )
+    assert re.search(r"dmc/cheetah-run +lr=0.0002", text)  # RAD's
     bad = cli("list", "--algo", "sac")
     assert bad.returncode == 2 and "'sac'" in bad.stderr
 
