@@ -28,7 +28,7 @@ def commands(text: str) -> list[tuple[list[str], str]]:
             continue
         joined = match.group(2).replace("\\\n", " ")
         for line in joined.splitlines():
-            words = shlex.split(line)
+            words = shlex.split(line, comments=True)
             if words[:1] == ["harness"] and words[1:2] in (["table"], ["validate"]):
                 found.append((words[1:], text[match.end() :]))
     return found
