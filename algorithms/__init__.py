@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from algorithms import drq, pisac, rad, smuco
+from algorithms import drq, pisac, rad, slac, smuco
 
 
 @dataclass(frozen=True)
@@ -32,6 +32,13 @@ ALGORITHMS: dict[str, AlgorithmEntry] = {
         pisac.PRESETS,
         pisac.TASK_OVERRIDES,
         pisac.PRESET_TASK_OVERRIDES,
+    ),
+    "slac": AlgorithmEntry(
+        slac.SLACConfig,
+        slac.SLACAgent,
+        slac.PRESETS,
+        slac.TASK_OVERRIDES,
+        slac.PRESET_TASK_OVERRIDES,
     ),
     "smuco": AlgorithmEntry(
         smuco.SMuCoConfig, smuco.SMuCoAgent, smuco.PRESETS, smuco.TASK_OVERRIDES

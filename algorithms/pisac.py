@@ -35,6 +35,7 @@ import torch
 from torch import nn
 
 from algorithms.common.augment import random_shift
+from algorithms.common.encoder import glorot_init
 from algorithms.common.pixel_sac import load_state, state_of
 from algorithms.common.replay import Replay
 from algorithms.common.sac import (
@@ -196,14 +197,6 @@ PRESET_TASK_OVERRIDES: dict[str, dict[str, dict]] = {
     "cpu": _shrunk(250, 1000),
     "debug": _shrunk(50, 5),
 }
-
-
-def glorot_init(m: nn.Module) -> None:
-    """Keras' defaults: Glorot-uniform kernels, zero biases."""
-    if isinstance(m, (nn.Linear, nn.Conv2d)):
-        nn.init.xavier_uniform_(m.weight)
-        if m.bias is not None:
-            nn.init.zeros_(m.bias)
 
 
 def variance_scaling_(weight: torch.Tensor, scale: float) -> None:

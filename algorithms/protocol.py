@@ -26,12 +26,28 @@ class AgentConfig(Protocol):
 
 
 class Agent(Protocol):
-    """What the loop calls. Observations are uint8 (views, 3 * frame_stack, H, W)."""
+    """What the loop calls. Observations are uint8 (views, 3 * frame_stack, H, W).
+
+    Optional: `recurrent: bool` (False if absent), a class attribute. True makes the loop call
+    `act` as `act(obs, sample=..., first=..., prev_action=...)` (see there) and keep every
+    checkpoint on an episode end, since the agent's recurrent state is not in its
+    `state_dict` (docs/architecture.md, "Recurrent acting"). Not a protocol member, so that
+    the other agents need not define it.
+    """
 
     metrics: tuple[str, ...]  # the names `update` may return, stable across steps
 
     def act(self, obs: np.ndarray, *, sample: bool) -> np.ndarray:
-        """An action in [-1, 1]: sampled while training, the policy's mean when evaluating."""
+        """An action in [-1, 1]: sampled while training, the policy's mean when evaluating.
+
+        A recurrent agent's is `act(obs, *, sample, first: bool, prev_action: np.ndarray)`,
+        called at every step of every episode, the seed steps (whose returned action the loop
+        replaces by a uniform random one) and evaluations included: `first` is True at the
+        first step after a reset, where `prev_action` is zeros (action_dim,) float32;
+        otherwise `prev_action` is the action executed at the step before (float32). The
+        agent resets its state at `first` and updates it from `prev_action` and `obs`.
+        Evaluations run in a fork of torch's RNG, so that they may draw from it freely.
+        """
         ...
 
     def update(self, replay: Replay, step: int) -> dict[str, float]:

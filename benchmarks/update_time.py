@@ -1,6 +1,7 @@
 """Seconds per agent update, per algorithm and preset, on a replay of random frames, and
 the floating-point operations of one update (matmuls and convolutions, forward and backward,
-as torch.utils.flop_counter counts them).
+as torch.utils.flop_counter counts them), and for agents with a pretraining phase (PI-SAC,
+SLAC) the seconds per pretraining update.
 
 python benchmarks/update_time.py [--algo drq,rad] [--preset cpu,paper] [--threads 1,2]
 """
@@ -40,6 +41,12 @@ def bench(algo: str, preset: str, threads: int, updates: int, task: str) -> dict
     for step in range(4, 4 + updates):
         agent.update(replay, step)
     per_update = (time.perf_counter() - start) / updates
+    per_pretrain = None
+    if getattr(agent_cfg, "pretrain_updates", 0) and hasattr(agent, "pretrain"):
+        start = time.perf_counter()
+        for i in range(updates):
+            agent.pretrain(replay, i)
+        per_pretrain = (time.perf_counter() - start) / updates
     with FlopCounterMode(display=False) as counter:
         agent.update(replay, 4 + updates)
     return {
@@ -49,6 +56,7 @@ def bench(algo: str, preset: str, threads: int, updates: int, task: str) -> dict
         "batch": agent_cfg.batch_size,
         "image": size,
         "s_per_update": per_update,
+        "s_per_pretrain": per_pretrain,
         "gflop": counter.get_total_flops() / 1e9,
     }
 
@@ -65,15 +73,18 @@ def main() -> None:
         f"# {platform.processor() or platform.machine()}, torch {torch.__version__}, "
         f"{torch.get_num_threads()} threads available"
     )
-    print("| algo | preset | threads | batch | render px | s/update | GFLOP/update |")
-    print("|---|---|---|---|---|---|---|")
+    print(
+        "| algo | preset | threads | batch | render px | s/update | GFLOP/update | s/pretraining update |"
+    )
+    print("|---|---|---|---|---|---|---|---|")
     for preset in args.preset.split(","):
         for algo in args.algo.split(","):
             for threads in map(int, args.threads.split(",")):
                 r = bench(algo, preset, threads, args.updates, args.task)
+                pretrain = "-" if r["s_per_pretrain"] is None else f"{r['s_per_pretrain']:.4f}"
                 print(
                     f"| {r['algo']} | {r['preset']} | {r['threads']} | {r['batch']} | {r['image']} | "
-                    f"{r['s_per_update']:.4f} | {r['gflop']:.1f} |",
+                    f"{r['s_per_update']:.4f} | {r['gflop']:.1f} | {pretrain} |",
                     flush=True,
                 )
 

@@ -18,6 +18,17 @@ environment's own state, the observation, the episode's return and metric sums; 
 keeps its open episode) and `train()` returns "stopped". A run resumed from it goes on with
 the same episode exactly as if it had never stopped.
 
+An agent with `recurrent = True` (SLAC; DRIBO and DreamerV2 later) acts from a state it carries
+across an episode's steps: it is called as `agent.act(obs, sample=..., first=...,
+prev_action=...)` at every step, the seed steps and evaluations included (`first` at each
+reset, when `prev_action` is zeros; otherwise `prev_action` is the action executed last, the
+random one in the seed steps, where what it returns is not executed). That state is never
+checkpointed, so its checkpoints all fall on episode ends: a stop request waits for the
+training episode in progress to end; the seed phase lasts until the first episode end at or
+after the seed steps, and pretraining runs there, before the next episode's reset; updates
+start with that episode. Its evaluations run in a fork of torch's RNG (`fork_rng`), so that
+they leave the training that follows them unchanged.
+
 The loop prints nothing: what it has done is in the run folder, status.json rewritten at each
 training episode's end with the frames trained and that episode's frames/s, which the
 executors' progress lines read (`harness.executors.progress`), and every 100 pretraining
@@ -212,6 +223,8 @@ class _Run:
         obs_shape = self.env.observation_space.shape
         self.action_dim = self.env.action_space.shape[0]
         self.agent = make_agent_fn(cfg, obs_shape, self.action_dim, device)
+        self.recurrent = bool(getattr(self.agent, "recurrent", False))
+        """The agent acts from a recurrent state (`Agent.act`): episodes are never cut."""
         self.replay = Replay(
             cfg.agent.replay_capacity,
             cfg.agent.frame_stack,
@@ -256,13 +269,16 @@ class _Run:
         # On the CPU: the replay and the RNG states are restored from CPU tensors, and the
         # agent copies its own tensors to its device.
         ckpt = self.folder.load_checkpoint(map_location="cpu")
+        episode = ckpt.get("episode")  # None: the checkpoint fell on an episode's end
+        if episode is not None and self.recurrent:
+            # Its recurrent state is not in the checkpoint: the episode could not go on.
+            raise RuntimeError("a recurrent agent's checkpoint keeps an episode in progress")
         self.agent.load_state_dict(ckpt["agent"])
         self.replay.load_state_dict(ckpt["replay"])
         self.env.set_rng_state(ckpt["env_rng"])
         self.action_rng.bit_generator.state = ckpt["action_rng"]
         _set_rng_state(ckpt["rng"])
         self.counters = Counters(**ckpt["counters"])
-        episode = ckpt.get("episode")  # None: the checkpoint fell on an episode's end
         if episode is not None:
             episode = _arrays(episode)
             self.env.set_state(episode.pop("env"))
@@ -346,40 +362,64 @@ class _Run:
     def train_episode(self) -> bool:
         """Trains one episode, or the rest of the one a checkpoint kept; returns False when a
         stop request is taken in its middle, pretraining included (it stays open, for the
-        checkpoint to keep)."""
-        c, cfg = self.counters, self.cfg
+        checkpoint to keep). A recurrent agent's episode always runs to its end: a stop
+        request waits for the loop to take it there, and its pretraining runs before the
+        reset, so a stop in it leaves no episode open."""
+        c, cfg, recurrent = self.counters, self.cfg, self.recurrent
         if self.episode is None:
+            if (
+                recurrent
+                and c.step >= cfg.agent.seed_steps
+                and c.pretrain_done < self.pretrain_total
+            ):
+                if not self.pretrain():
+                    return False
             obs, _ = self.env.reset()
             self.replay.start_episode(self.env.last_frame)
             self.episode = Episode(obs=obs, start_frame=c.frame)
         ep, start = self.episode, time.perf_counter()
+        # A recurrent agent's episode starts here (none is checkpointed open), so whether it is
+        # one of the seed phase is known at its start: the seed phase ends with an episode.
+        seeding = c.step < cfg.agent.seed_steps
+        first, prev_action = True, np.zeros(self.action_dim, np.float32)
         done = False
         while not done:
-            if c.step >= cfg.agent.seed_steps and c.pretrain_done < self.pretrain_total:
+            if (
+                not recurrent
+                and c.step >= cfg.agent.seed_steps
+                and c.pretrain_done < self.pretrain_total
+            ):
                 began = time.perf_counter()
                 finished = self.pretrain()
                 start += time.perf_counter() - began  # the episode's frames/s leaves it out
                 if not finished:
                     ep.seconds += time.perf_counter() - start
                     return False
-            if c.step < cfg.agent.seed_steps:
-                action = self.action_rng.uniform(-1.0, 1.0, self.action_dim).astype(np.float32)
+            if recurrent:
+                # Called in the seed steps too, so that its state has seen the whole episode.
+                action = self.agent.act(ep.obs, sample=True, first=first, prev_action=prev_action)
+                if seeding:
+                    action = self._random_action()
+            elif c.step < cfg.agent.seed_steps:
+                action = self._random_action()
             else:
                 action = self.agent.act(ep.obs, sample=True)
             ep.obs, reward, terminated, truncated, info = self.env.step(action)
+            if recurrent:
+                first, prev_action = False, np.array(action, np.float32)
             done = terminated or truncated
             self.replay.add(action, reward, info["discount"], self.env.last_frame, done)
             ep.ret += reward
             c.step += 1
             c.frame = ep.start_frame + info["frames"]
-            if c.step > cfg.agent.seed_steps:
+            if (not seeding) if recurrent else c.step > cfg.agent.seed_steps:
                 metrics = self.agent.update(self.replay, c.step)
                 for key, value in metrics.items():
                     if not math.isfinite(value):
                         raise NonFiniteLoss(f"{key}={value} at step {c.step} (frame {c.frame})")
                     ep.sums[key] = ep.sums.get(key, 0.0) + value
                     ep.counts[key] = ep.counts.get(key, 0) + 1
-            if self.stop.requested and not done:
+            if self.stop.requested and not done and not recurrent:
                 ep.seconds += time.perf_counter() - start
                 return False
         self.episode = None
@@ -402,9 +442,13 @@ class _Run:
                     self.writer.add_scalar(f"train/{key}", value, c.frame)
         return True
 
+    def _random_action(self) -> np.ndarray:
+        """A seed step's uniform random action."""
+        return self.action_rng.uniform(-1.0, 1.0, self.action_dim).astype(np.float32)
+
     def pretrain(self) -> bool:
-        """The agent's pretraining updates still to do, after the seed steps and before the
-        first update; returns False when a stop request is taken after one of them (the
+        """The agent's pretraining updates still to do, after the seed steps (for a recurrent
+        agent, at the episode end that ends them) and before the first update; returns False when a stop request is taken after one of them (the
         checkpoint keeps how many are done). status.json follows every 100."""
         c, total = self.counters, self.pretrain_total
         self.write_progress()
@@ -429,16 +473,34 @@ class _Run:
         self.counters.train_rows += 1
 
     def evaluate(self) -> None:
-        c = self.counters
+        if not self.recurrent:
+            self._evaluate()
+            return
+        # A recurrent agent may draw from torch's RNG even when it does not sample (a filter
+        # over its latent state): in a fork of it, an evaluation leaves the training that
+        # follows unchanged (which starts a fresh episode, so the agent's state is reset too).
+        cuda = []
+        if self.device.type == "cuda":
+            index = self.device.index
+            cuda = [torch.cuda.current_device() if index is None else index]
+        with torch.random.fork_rng(devices=cuda, device_type="cuda"):
+            self._evaluate()
+
+    def _evaluate(self) -> None:
+        c, recurrent = self.counters, self.recurrent
         returns = []
         for k in range(self.cfg.train.eval_episodes):
             # Each evaluation episode has its own seed: the returns depend on the agent alone.
             obs, _ = self.eval_env.reset(seed=self.cfg.seed * 100_003 + c.frame + k)
             total, length, done = 0.0, 0, False
+            first, prev_action = True, np.zeros(self.action_dim, np.float32)
             while not done:
-                obs, reward, terminated, truncated, _ = self.eval_env.step(
-                    self.agent.act(obs, sample=False)
-                )
+                if recurrent:
+                    action = self.agent.act(obs, sample=False, first=first, prev_action=prev_action)
+                    first, prev_action = False, np.array(action, np.float32)
+                else:
+                    action = self.agent.act(obs, sample=False)
+                obs, reward, terminated, truncated, _ = self.eval_env.step(action)
                 total += reward
                 length += 1
                 done = terminated or truncated

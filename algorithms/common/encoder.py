@@ -27,6 +27,15 @@ def weight_init(m: nn.Module) -> None:
         nn.init.orthogonal_(m.weight.data[:, :, mid, mid], nn.init.calculate_gain("relu"))
 
 
+def glorot_init(m: nn.Module) -> None:
+    """Keras' defaults, as the TensorFlow references (PI-SAC, SLAC) build their layers:
+    Glorot-uniform kernels and zero biases for dense, conv and transposed-conv layers."""
+    if isinstance(m, (nn.Linear, nn.Conv2d, nn.ConvTranspose2d)):
+        nn.init.xavier_uniform_(m.weight)
+        if m.bias is not None:
+            nn.init.zeros_(m.bias)
+
+
 class ConvTrunk(nn.Module):
     """uint8 or float images in [0, 255], (B, C, H, W) -> flat features (B, out_dim)."""
 

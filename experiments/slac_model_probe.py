@@ -1,0 +1,167 @@
+"""Does SLAC's model learn cartpole from random play? The model-only pretraining phase alone,
+measured on held-out episodes.
+
+Uniform random actions on cartpole-swingup at SLAC's settings (64 px, one frame, action
+repeat 4): `--episodes` episodes fill a replay, `--held-out` others are kept aside. The
+agent (preset `--preset`) then runs `--updates` model-only updates (`SLACAgent.pretrain`,
+what the training loop calls after the seed steps). Before and after, on the held-out
+episodes:
+
+- the ELBO's terms per window of T + 1 frames (summed over time, averaged over windows, one
+  fixed draw of the filter's noise): KL, image and reward log-likelihood, and the image's
+  mean squared error per pixel;
+- a linear read-out (ridge least squares with an intercept, fitted on the training episodes) of the
+  cart's position and the pole angle's cosine and sine from `features(obs)`, the filter's
+  first step at its mean on a single frame: R^2 per quantity on the held-out frames.
+
+python experiments/slac_model_probe.py [--episodes 20] [--held-out 5] [--updates 2000]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import time
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
+
+from algorithms.common.replay import Replay  # noqa: E402
+from algorithms.slac.agent import SLACAgent  # noqa: E402
+from harness.config import resolve  # noqa: E402
+from tasks import make_env  # noqa: E402
+
+TASK = "dmc/cartpole-swingup"
+QUANTITIES = ("cart x", "cos angle", "sin angle")
+
+
+def collect(episodes: int, seed: int, action_repeat: int):
+    """Each episode's frames (n + 1, 1, 3, 64, 64), actions (n, 1), rewards (n,) and the
+    states (n + 1, 3) of its frames."""
+    env = make_env(TASK, seed=seed, render_size=64, frame_stack=1, action_repeat=action_repeat)
+    rng = np.random.default_rng(seed)
+    out = []
+    for _ in range(episodes):
+        obs, _ = env.reset()
+        frames, actions, rewards, states = [obs], [], [], []
+
+        def state():
+            qpos = env.physics.data.qpos
+            return [qpos[0], np.cos(qpos[1]), np.sin(qpos[1])]
+
+        states.append(state())
+        done = False
+        while not done:
+            action = rng.uniform(-1.0, 1.0, 1).astype(np.float32)
+            obs, reward, terminated, truncated, _ = env.step(action)
+            done = terminated or truncated
+            frames.append(obs)
+            actions.append(action)
+            rewards.append(reward)
+            states.append(state())
+        out.append(
+            (np.stack(frames), np.stack(actions), np.array(rewards, np.float32), np.array(states))
+        )
+    env.close()
+    return out
+
+
+def windows(episodes, length: int, count: int, seed: int) -> dict[str, torch.Tensor]:
+    """`count` fixed windows of length + 1 frames from the episodes."""
+    rng = np.random.default_rng(seed)
+    images, actions, rewards = [], [], []
+    for e in rng.integers(len(episodes), size=count):
+        frames, act, rew, _ = episodes[e]
+        s = rng.integers(0, len(act) - length + 1)
+        images.append(frames[s : s + length + 1, 0])
+        actions.append(act[s : s + length])
+        rewards.append(rew[s : s + length])
+    return {
+        "images": torch.as_tensor(np.stack(images)).float() / 255.0,
+        "action": torch.as_tensor(np.stack(actions)),
+        "reward": torch.as_tensor(np.stack(rewards)),
+    }
+
+
+@torch.no_grad()
+def elbo_terms(agent: SLACAgent, w: dict[str, torch.Tensor]) -> dict[str, float]:
+    torch.manual_seed(0)  # the same filter noise before and after
+    _, terms = agent.nets.model.loss(w["images"], w["action"], w["reward"])
+    return {k: v.item() for k, v in terms.items()}
+
+
+def readout_r2(agent: SLACAgent, train, held_out) -> np.ndarray:
+    def design(episodes):
+        frames = np.concatenate([ep[0] for ep in episodes])
+        feats = torch.cat([agent.features(frames[i : i + 500]) for i in range(0, len(frames), 500)])
+        x = np.concatenate([feats.numpy(), np.ones((len(frames), 1))], axis=1)
+        return x, np.concatenate([ep[3] for ep in episodes])
+
+    x, y = design(train)
+    # Ridge-regularised least squares (1e-3 of the mean feature energy), so that a read-out
+    # of features that barely vary at initialisation stays well posed.
+    gram = x.T @ x
+    coef = np.linalg.solve(gram + 1e-3 * np.trace(gram) / len(gram) * np.eye(len(gram)), x.T @ y)
+    x, y = design(held_out)
+    residual = ((y - x @ coef) ** 2).sum(0)
+    return 1.0 - residual / ((y - y.mean(0)) ** 2).sum(0)
+
+
+def main() -> None:
+    p = argparse.ArgumentParser()
+    p.add_argument("--episodes", type=int, default=20)
+    p.add_argument("--held-out", type=int, default=5)
+    p.add_argument(
+        "--updates", type=int, default=None, help="default: the preset's pretrain_updates"
+    )
+    p.add_argument("--preset", default="cpu")
+    p.add_argument("--windows", type=int, default=64, help="held-out windows for the ELBO terms")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--threads", type=int, default=1)
+    args = p.parse_args()
+    torch.set_num_threads(args.threads)
+    run_cfg = resolve("slac", TASK, args.seed, args.preset)
+    cfg = run_cfg.agent
+    updates = cfg.pretrain_updates if args.updates is None else args.updates
+
+    began = time.perf_counter()
+    train = collect(args.episodes, args.seed, run_cfg.action_repeat)
+    held_out = collect(args.held_out, args.seed + 10_000, run_cfg.action_repeat)
+    steps = len(train[0][1])
+    replay = Replay(cfg.replay_capacity, 1, steps, 1, seed=args.seed)
+    for frames, actions, rewards, _ in train:
+        replay.start_episode(frames[0])
+        for t in range(len(actions)):
+            replay.add(actions[t], float(rewards[t]), 1.0, frames[t + 1], t == len(actions) - 1)
+    print(f"collected {args.episodes} + {args.held_out} episodes of {steps} steps "
+          f"in {time.perf_counter() - began:.0f} s")  # fmt: skip
+
+    torch.manual_seed(args.seed)
+    agent = SLACAgent(cfg, (1, 3, 64, 64), 1, torch.device("cpu"))
+    w = windows(held_out, cfg.sequence_length, args.windows, args.seed)
+    before = elbo_terms(agent, w), readout_r2(agent, train, held_out)
+    began = time.perf_counter()
+    for i in range(updates):
+        agent.pretrain(replay, i)
+    seconds = time.perf_counter() - began
+    after = elbo_terms(agent, w), readout_r2(agent, train, held_out)
+
+    print(f"{updates} model-only updates ({args.preset} preset, batch {cfg.model_batch_size}, "
+          f"{args.threads} thread) in {seconds:.0f} s\n")  # fmt: skip
+    print("| held out | at initialisation | after pretraining |")
+    print("|---|---:|---:|")
+    for key in ("kl", "image_log_likelihood", "reward_log_likelihood", "image_mse"):
+        print(f"| {key} | {before[0][key]:.4g} | {after[0][key]:.4g} |")
+    elbo = [
+        t["image_log_likelihood"] + t["reward_log_likelihood"] - t["kl"]
+        for t in (before[0], after[0])
+    ]
+    print(f"| ELBO | {elbo[0]:.4g} | {elbo[1]:.4g} |")
+    for k, name in enumerate(QUANTITIES):
+        print(f"| R^2 {name} | {before[1][k]:.3f} | {after[1][k]:.3f} |")
+
+
+if __name__ == "__main__":
+    main()

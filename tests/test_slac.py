@@ -1,0 +1,372 @@
+"""SLAC (algorithms/slac): the model's loss against closed forms and a NumPy transcription of
+the PyTorch port's `calculate_loss`, gradient isolation, the actor's input and its history,
+presets, and a debug run through the command line."""
+
+from __future__ import annotations
+
+import csv
+import math
+from dataclasses import replace
+
+import numpy as np
+import pytest
+import torch
+from torch import nn
+
+from algorithms.common.replay import Replay
+from algorithms.slac.agent import SLACAgent, actor_input, sac_actor_inputs
+from algorithms.slac.model import LatentModel, gaussian_kl
+from harness.config import resolve
+
+TASK = "dmc/cartpole-swingup"
+SIZE = 64
+
+
+def make_agent(action_dim: int = 1, **changes) -> SLACAgent:
+    torch.manual_seed(0)
+    cfg = replace(resolve("slac", TASK, 0, "debug").agent, **changes)
+    return SLACAgent(cfg, (1, 3, SIZE, SIZE), action_dim, torch.device("cpu"))
+
+
+def random_replay(action_dim: int = 1, episodes: int = 2, steps: int = 20) -> Replay:
+    replay = Replay(1000, 1, steps, action_dim, seed=0)
+    rng = np.random.default_rng(0)
+    for _ in range(episodes):
+        replay.start_episode(rng.integers(0, 256, (1, 3, SIZE, SIZE), dtype=np.uint8))
+        for t in range(steps):
+            frame = rng.integers(0, 256, (1, 3, SIZE, SIZE), dtype=np.uint8)
+            replay.add(rng.uniform(-1, 1, action_dim), rng.uniform(), 1.0, frame, t == steps - 1)
+    return replay
+
+
+# -- the model's terms against closed forms
+
+
+def test_gaussian_kl_against_its_closed_form():
+    # KL(N(1, 2^2) || N(0, 1)) = (4 + 1 - 1 - ln 4) / 2; KL(N(0, 1) || N(1, 2^2)) =
+    # ln 2 + (1 + 1) / 8 - 1/2; equal distributions: 0.
+    one, two, zero = torch.tensor([1.0]), torch.tensor([2.0]), torch.tensor([0.0])
+    assert gaussian_kl(one, two, zero, one).item() == pytest.approx((4 - math.log(4)) / 2)
+    assert gaussian_kl(zero, one, one, two).item() == pytest.approx(math.log(2) + 2 / 8 - 0.5)
+    assert gaussian_kl(one, two, one, two).item() == pytest.approx(0.0, abs=1e-7)
+
+
+def test_a_constant_image_log_likelihood_with_std_sqrt_0_1():
+    torch.manual_seed(0)
+    model = LatentModel(
+        3, 1, depth=4, z1_dim=4, z2_dim=8, hidden_dim=16, decoder_std=math.sqrt(0.1)
+    )
+    model.double()
+    last = model.decoder.net[-2]  # the output layer: zero kernel, bias b, leaky ReLU(b) = b
+    nn.init.zeros_(last.weight)
+    nn.init.constant_(last.bias, 0.3)
+    b, t = 2, 3
+    images = torch.full((b, t + 1, 3, SIZE, SIZE), 0.5, dtype=torch.float64)
+    actions = torch.zeros(b, t, 1, dtype=torch.float64)
+    _, terms = model.loss(images, actions, torch.zeros(b, t, dtype=torch.float64))
+    per_pixel = -0.5 * (0.5 - 0.3) ** 2 / 0.1 - 0.5 * math.log(0.1) - 0.5 * math.log(2 * math.pi)
+    expected = (t + 1) * 3 * SIZE * SIZE * per_pixel  # summed over time and pixels
+    assert terms["image_log_likelihood"].item() == pytest.approx(expected, rel=1e-12)
+    assert terms["image_mse"].item() == pytest.approx(0.2**2, rel=1e-12)  # per pixel and channel
+
+
+# -- the model's loss against a NumPy transcription of the port's `calculate_loss`
+
+
+def _leaky(x):
+    return np.where(x > 0, x, 0.2 * x)
+
+
+def _gaussian_mlp(module, x):
+    w = [
+        (m.weight.detach().numpy(), m.bias.detach().numpy())
+        for m in module.net
+        if isinstance(m, nn.Linear)
+    ]
+    h = _leaky(x @ w[0][0].T + w[0][1])
+    h = _leaky(h @ w[1][0].T + w[1][1])
+    mean, std = np.split(h @ w[2][0].T + w[2][1], 2, axis=-1)
+    return mean, np.logaddexp(0.0, std) + 1e-5
+
+
+def port_calculate_loss(model, state, action, reward, done, noise):
+    """`LatentModel.calculate_loss` of toshikwa/slac.pytorch (8b9d520) in NumPy, its
+    convolutions (encoder, decoder) taken from `model`, the noise given in the order the port
+    draws it."""
+    feature = model.compressor(torch.from_numpy(state)).detach().numpy()
+    noise = list(noise)
+    # sample_posterior
+    z1_mean, z1_std = _gaussian_mlp(model.z1_first_posterior, feature[:, 0])
+    z1 = z1_mean + noise.pop(0) * z1_std
+    z2_mean, z2_std = _gaussian_mlp(model.z2_first, z1)
+    z2 = z2_mean + noise.pop(0) * z2_std
+    means, stds, z1s, z2s = [z1_mean], [z1_std], [z1], [z2]
+    for t in range(1, action.shape[1] + 1):
+        z1_mean, z1_std = _gaussian_mlp(
+            model.z1_posterior, np.concatenate([feature[:, t], z2, action[:, t - 1]], 1)
+        )
+        z1 = z1_mean + noise.pop(0) * z1_std
+        z2_mean, z2_std = _gaussian_mlp(
+            model.z2_next, np.concatenate([z1, z2, action[:, t - 1]], 1)
+        )
+        z2 = z2_mean + noise.pop(0) * z2_std
+        means.append(z1_mean), stds.append(z1_std), z1s.append(z1), z2s.append(z2)
+    z1_mean_post, z1_std_post = np.stack(means, 1), np.stack(stds, 1)
+    z1_, z2_ = np.stack(z1s, 1), np.stack(z2s, 1)
+    # sample_prior
+    pri_mean, pri_std = _gaussian_mlp(
+        model.z1_prior, np.concatenate([z2_[:, : action.shape[1]], action], -1)
+    )
+    b = state.shape[0]
+    pri_mean = np.concatenate([np.zeros((b, 1, z1_.shape[-1])), pri_mean], 1)
+    pri_std = np.concatenate([np.ones((b, 1, z1_.shape[-1])), pri_std], 1)
+    var_ratio = (z1_std_post / pri_std) ** 2
+    t1 = ((z1_mean_post - pri_mean) / pri_std) ** 2
+    loss_kld = (0.5 * (var_ratio + t1 - 1 - np.log(var_ratio))).mean(0).sum()
+    z_ = np.concatenate([z1_, z2_], -1)
+    state_mean = model.decoder(torch.from_numpy(z_)).detach().numpy()
+    state_std = np.full_like(state_mean, np.sqrt(0.1))
+    state_noise = (state - state_mean) / (state_std + 1e-8)
+    ll = -0.5 * state_noise**2 - np.log(state_std) - 0.5 * np.log(2 * np.pi)
+    loss_image = -ll.mean(0).sum()
+    x = np.concatenate([z_[:, :-1], action, z_[:, 1:]], -1)
+    r_mean, r_std = _gaussian_mlp(model.reward, x)
+    r_noise = (reward - r_mean) / (r_std + 1e-8)
+    r_ll = -0.5 * r_noise**2 - np.log(r_std) - 0.5 * np.log(2 * np.pi)
+    loss_reward = -(r_ll * (1 - done)).mean(0).sum()
+    return loss_kld, loss_image, loss_reward
+
+
+def test_model_loss_equals_a_numpy_transcription_of_the_ports_calculate_loss():
+    torch.manual_seed(0)
+    model = LatentModel(
+        3, 2, depth=4, z1_dim=4, z2_dim=8, hidden_dim=16, decoder_std=math.sqrt(0.1)
+    )
+    model.double()
+    rng = np.random.default_rng(1)
+    b, t = 3, 4
+    state = rng.uniform(0, 1, (b, t + 1, 3, SIZE, SIZE))
+    action = rng.uniform(-1, 1, (b, t, 2))
+    reward = rng.uniform(0, 1, (b, t, 1))
+    done = np.zeros((b, t, 1))
+    done[1, -1] = 1.0  # the port masks the reward of a terminal step
+
+    torch.manual_seed(7)
+    loss, terms = model.loss(
+        torch.from_numpy(state),
+        torch.from_numpy(action),
+        torch.from_numpy(reward[..., 0]),
+        reward_mask=torch.from_numpy(1 - done[..., 0]),
+    )
+    torch.manual_seed(7)  # the same draws, in the port's order: z1_0, z2_0, z1_1, z2_1, ...
+    noise = [torch.randn(b, d, dtype=torch.float64).numpy() for _ in range(t + 1) for d in (4, 8)]
+    kld, image, rew = port_calculate_loss(model, state, action, reward, done, noise)
+    assert terms["kl"].item() == pytest.approx(kld, rel=1e-6)
+    assert -terms["image_log_likelihood"].item() == pytest.approx(image, rel=1e-6)
+    assert -terms["reward_log_likelihood"].item() == pytest.approx(rew, rel=1e-6)
+    assert loss.item() == pytest.approx(kld + image + rew, rel=1e-6)
+
+
+# -- gradients
+
+
+def grads(module: nn.Module) -> list[torch.Tensor | None]:
+    return [p.grad for p in module.parameters()]
+
+
+@pytest.mark.parametrize(
+    "loss, owner",
+    [
+        ("model_loss", "model"),
+        ("critic_loss", "critic"),
+        ("actor_loss", "actor"),
+        ("alpha_loss", "log_alpha"),
+    ],
+)
+def test_each_loss_reaches_only_its_own_parameters(loss, owner):
+    agent = make_agent(action_dim=2)
+    replay = random_replay(action_dim=2)
+    out = agent.losses(agent.window(replay, agent.cfg.batch_size))
+    nets = agent.nets
+    for p in nets.parameters():
+        p.grad = None
+    out[loss].backward()
+    parts = {"model": nets.model, "critic": nets.critic, "actor": nets.actor}
+    for name, module in parts.items():
+        got = grads(module)
+        if name == owner:
+            assert all(g is not None for g in got) and any(g.abs().sum() > 0 for g in got)
+        else:
+            assert all(g is None for g in got), f"{loss} reached the {name}"
+    assert all(g is None for g in grads(nets.target_critic))
+    assert (nets.log_alpha.grad is not None) == (owner == "log_alpha")
+
+
+def test_an_update_moves_every_network_and_the_target_by_tau():
+    agent = make_agent()
+    replay = random_replay()
+    before = {k: v.clone() for k, v in agent.nets.state_dict().items()}
+    metrics = agent.update(replay, 1)
+    assert set(metrics) == set(agent.metrics) and all(map(math.isfinite, metrics.values()))
+    after = agent.nets.state_dict()
+    for prefix in ("model.", "critic.", "actor.", "log_alpha"):
+        assert any(not torch.equal(before[k], after[k]) for k in after if k.startswith(prefix))
+    tau = agent.cfg.tau
+    for k in after:
+        if k.startswith("target_critic."):
+            online = after["critic." + k.removeprefix("target_critic.")]
+            expected = before[k] + tau * (online - before[k])
+            assert torch.allclose(after[k], expected, atol=1e-7)
+    pre = agent.pretrain(replay, 0)
+    assert set(pre) == {
+        "model_loss",
+        "kl",
+        "image_log_likelihood",
+        "reward_log_likelihood",
+        "image_mse",
+    }
+
+
+def test_the_critic_reads_the_filters_last_two_samples_and_the_last_transition():
+    agent = make_agent()
+    replay = random_replay()
+    w = agent.window(replay, agent.cfg.batch_size)
+    seen = {}
+    critic = agent.nets.critic
+    forward = critic.forward
+
+    def spy(z, a):
+        seen.setdefault("online", (z.clone(), a.clone()))
+        return forward(z, a)
+
+    critic.forward = spy
+    agent.losses(w)
+    z, a = seen["online"]
+    cfg = agent.cfg
+    assert z.shape == (cfg.batch_size, cfg.z1_dim + cfg.z2_dim)
+    assert torch.equal(a, w["action"][:, -1])
+
+
+# -- the actor's input and the history it acts on
+
+
+def test_actor_input_layout_is_frames_then_actions():
+    f = torch.arange(2 * 3 * 4, dtype=torch.float32).reshape(2, 3, 4)  # (B, T, F)
+    a = -torch.arange(2 * 2 * 5, dtype=torch.float32).reshape(2, 2, 5) - 1  # (B, T - 1, A)
+    h = actor_input(f, a)
+    assert h.shape == (2, 3 * 4 + 2 * 5)
+    assert torch.equal(h[:, :12], f.reshape(2, 12)) and torch.equal(h[:, 12:], a.reshape(2, 10))
+    now, nxt = sac_actor_inputs(
+        torch.arange(2 * 4 * 4.0).reshape(2, 4, 4), a.repeat(1, 2, 1)[:, :3]
+    )
+    assert now.shape == nxt.shape == (2, 3 * 4 + 2 * 5)
+    assert torch.equal(nxt[:, :4], now[:, 4:8])  # shifted by one frame
+
+
+def test_the_act_time_history_equals_the_training_window_on_a_stored_episode():
+    agent = make_agent(action_dim=2)
+    t_len = agent.cfg.sequence_length
+    rng = np.random.default_rng(3)
+    steps = 12
+    replay = Replay(1000, 1, steps, 2, seed=0)
+    obs = rng.integers(0, 256, (1, 3, SIZE, SIZE), dtype=np.uint8)
+    replay.start_episode(obs)
+    inputs, prev = [], None
+    for t in range(steps):
+        action = agent.act(obs, sample=True, first=t == 0, prev_action=prev)
+        inputs.append(agent.history_input())
+        frames, actions = agent.history()
+        if t == 2:  # before T frames: the first frame repeated, zero actions
+            ep = replay.episodes[0]
+            assert all(np.array_equal(f, ep.frames[0]) for f in frames[: t_len - 2])
+            assert np.array_equal(frames[-1], obs) and np.array_equal(frames[-2], ep.frames[1])
+            assert np.all(actions[: t_len - 3] == 0) and np.array_equal(actions[-1], prev)
+        obs = rng.integers(0, 256, (1, 3, SIZE, SIZE), dtype=np.uint8)
+        replay.add(action, 0.0, 1.0, obs, t == steps - 1)
+        prev = action
+    ep = replay.episodes[0]
+    # At step t >= T - 1 the agent acted on x_t-T+1..x_t and the actions between them: the
+    # training window starting at s = t - T + 1 gives the same input, and its next input is
+    # step t + 1's.
+    s = 2
+    window_frames = torch.as_tensor(ep.frames[s : s + t_len + 1]).float() / 255.0
+    with torch.no_grad():
+        feats = agent.nets.model.compressor(window_frames[:, 0])[None]
+    now, nxt = sac_actor_inputs(feats, torch.as_tensor(ep.action[s : s + t_len])[None])
+    assert torch.allclose(now, inputs[s + t_len - 1], atol=1e-6)
+    assert torch.allclose(nxt, inputs[s + t_len], atol=1e-6)
+
+
+def test_act_refuses_a_history_it_was_never_given():
+    agent = make_agent()
+    obs = np.zeros((1, 3, SIZE, SIZE), np.uint8)
+    with pytest.raises(ValueError, match="first=True"):
+        agent.act(obs, sample=False)
+    assert agent.act(obs, sample=False, first=True).shape == (1,)
+
+
+def test_features_are_the_filters_first_step_at_its_mean():
+    agent = make_agent()
+    obs = np.random.default_rng(0).integers(0, 256, (3, 1, 3, SIZE, SIZE), dtype=np.uint8)
+    f = agent.features(obs)
+    cfg = agent.cfg
+    assert f.shape == (3, cfg.z1_dim + cfg.z2_dim)
+    assert torch.equal(agent.features(obs), f)  # no sampling
+
+
+# -- presets and configs
+
+
+def test_presets_and_task_overrides():
+    paper = resolve("slac", TASK, 0, "paper")
+    a = paper.agent
+    assert paper.action_repeat == 4
+    assert (a.render_size, a.sequence_length, a.batch_size, a.model_batch_size) == (64, 8, 256, 32)
+    assert (a.depth, a.z1_dim, a.z2_dim, a.latent_hidden, a.hidden_dim) == (32, 32, 256, 256, 256)
+    assert (a.seed_steps, a.pretrain_updates, a.replay_capacity) == (10_000, 100_000, 100_000)
+    assert (a.model_lr, a.lr, a.tau, a.discount) == (1e-4, 3e-4, 0.005, 0.99)
+    assert a.decoder_std == pytest.approx(math.sqrt(0.1))
+    assert resolve("slac", "dmc/finger-spin", 0, "paper").action_repeat == 1
+    assert resolve("slac", "dmc/walker-walk", 0, "paper").action_repeat == 2
+    cpu = resolve("slac", TASK, 0, "cpu").agent
+    assert (cpu.depth, cpu.z2_dim, cpu.latent_hidden, cpu.batch_size, cpu.model_batch_size) == (
+        16, 128, 128, 64, 16,
+    )  # fmt: skip
+    assert (cpu.seed_steps, cpu.pretrain_updates) == (1000, 2000)
+    # cpu and debug keep the task table's repeat (cartpole 8, as DrQ's validation curve).
+    assert resolve("slac", TASK, 0, "cpu").action_repeat == 8
+    assert resolve("slac", "dmc/finger-spin", 0, "cpu").action_repeat == 2
+
+
+@pytest.mark.parametrize(
+    "setting, message",
+    [
+        ("render_size=84", "render_size=84"),
+        ("frame_stack=3", "frame_stack=3"),
+        ("model_batch_size=512", "model_batch_size=512"),
+    ],
+)
+def test_bad_settings_fail_with_one_line(cli, tmp_path, setting, message):
+    proc = cli("run", "--algo", "slac", "--task", TASK, "--preset", "debug", "--seeds", "1",
+               "--out", str(tmp_path), "--set", setting)  # fmt: skip
+    assert proc.returncode != 0
+    assert message in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
+    assert not any(tmp_path.iterdir())
+
+
+# -- a whole run
+
+
+def test_a_debug_run_through_the_command_line(cli, tmp_path):
+    proc = cli("run", "--algo", "slac", "--task", TASK, "--preset", "debug", "--seeds", "1",
+               "--threads", "1", "--frames", "2000", "--out", str(tmp_path), check=True)  # fmt: skip
+    assert "1 of 1 runs done, 0 failed" in proc.stdout
+    run = tmp_path / "slac" / "dmc" / "cartpole-swingup" / "seed_0"
+    with open(run / "eval.csv") as f:
+        evals = list(csv.DictReader(f))
+    assert sorted({int(r["frame"]) for r in evals}) == [0, 1000, 2000]
+    with open(run / "train.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert [int(r["step"]) for r in rows] == [125, 250]  # the table's repeat 8: 125 steps
+    learned = [r for r in rows if r["model_loss"] != ""]
+    assert learned and all(math.isfinite(float(r[k])) for r in learned for k in SLACAgent.metrics)
