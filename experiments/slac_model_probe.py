@@ -4,17 +4,18 @@ measured on held-out episodes.
 Uniform random actions on cartpole-swingup at SLAC's settings (64 px, one frame, action
 repeat 4): `--episodes` episodes fill a replay, `--held-out` others are kept aside. The
 agent (preset `--preset`) then runs `--updates` model-only updates (`SLACAgent.pretrain`,
-what the training loop calls after the seed steps). Before and after, on the held-out
-episodes:
+what the training loop calls after the seed steps; a list measures after each). Before and
+after, on the held-out episodes:
 
 - the ELBO's terms per window of T + 1 frames (summed over time, averaged over windows, one
   fixed draw of the filter's noise): KL, image and reward log-likelihood, and the image's
   mean squared error per pixel;
-- a linear read-out (ridge least squares with an intercept, fitted on the training episodes) of the
-  cart's position and the pole angle's cosine and sine from `features(obs)`, the filter's
-  first step at its mean on a single frame: R^2 per quantity on the held-out frames.
+- a linear read-out (least squares on standardised features with an intercept, fitted on
+  the training episodes) of the cart's position and the pole angle's cosine and sine from
+  `features(obs)`, the filter's first step at its mean on a single frame: R^2 per quantity
+  on the held-out frames.
 
-python experiments/slac_model_probe.py [--episodes 20] [--held-out 5] [--updates 2000]
+python experiments/slac_model_probe.py [--episodes 20] [--held-out 5] [--updates 2000[,N...]]
 """
 
 from __future__ import annotations
@@ -100,12 +101,16 @@ def readout_r2(agent: SLACAgent, train, held_out) -> np.ndarray:
         return x, np.concatenate([ep[3] for ep in episodes])
 
     x, y = design(train)
-    # Ridge-regularised least squares (1e-3 of the mean feature energy), so that a read-out
-    # of features that barely vary at initialisation stays well posed.
-    gram = x.T @ x
-    coef = np.linalg.solve(gram + 1e-3 * np.trace(gram) / len(gram) * np.eye(len(gram)), x.T @ y)
+    # Features standardised by the training frames' mean and std before the least squares:
+    # a penalty or a scale on raw features would favour the large, constant ones.
+    mean, std = x[:, :-1].mean(0), x[:, :-1].std(0) + 1e-8
+
+    def standard(x: np.ndarray) -> np.ndarray:
+        return np.concatenate([(x[:, :-1] - mean) / std, x[:, -1:]], axis=1)
+
+    coef = np.linalg.lstsq(standard(x), y, rcond=None)[0]
     x, y = design(held_out)
-    residual = ((y - x @ coef) ** 2).sum(0)
+    residual = ((y - standard(x) @ coef) ** 2).sum(0)
     return 1.0 - residual / ((y - y.mean(0)) ** 2).sum(0)
 
 
@@ -114,7 +119,9 @@ def main() -> None:
     p.add_argument("--episodes", type=int, default=20)
     p.add_argument("--held-out", type=int, default=5)
     p.add_argument(
-        "--updates", type=int, default=None, help="default: the preset's pretrain_updates"
+        "--updates",
+        default=None,
+        help="N or N1,N2,...: measure after each (default: the preset's pretrain_updates)",
     )
     p.add_argument("--preset", default="cpu")
     p.add_argument("--windows", type=int, default=64, help="held-out windows for the ELBO terms")
@@ -124,7 +131,8 @@ def main() -> None:
     torch.set_num_threads(args.threads)
     run_cfg = resolve("slac", TASK, args.seed, args.preset)
     cfg = run_cfg.agent
-    updates = cfg.pretrain_updates if args.updates is None else args.updates
+    text = str(cfg.pretrain_updates) if args.updates is None else args.updates
+    milestones = sorted(int(n) for n in text.split(","))
 
     began = time.perf_counter()
     train = collect(args.episodes, args.seed, run_cfg.action_repeat)
@@ -141,26 +149,25 @@ def main() -> None:
     torch.manual_seed(args.seed)
     agent = SLACAgent(cfg, (1, 3, 64, 64), 1, torch.device("cpu"))
     w = windows(held_out, cfg.sequence_length, args.windows, args.seed)
-    before = elbo_terms(agent, w), readout_r2(agent, train, held_out)
-    began = time.perf_counter()
-    for i in range(updates):
-        agent.pretrain(replay, i)
+    points = [(0, elbo_terms(agent, w), readout_r2(agent, train, held_out))]
+    began, done = time.perf_counter(), 0
+    for target in milestones:
+        for i in range(done, target):
+            agent.pretrain(replay, i)
+        done = target
+        points.append((done, elbo_terms(agent, w), readout_r2(agent, train, held_out)))
     seconds = time.perf_counter() - began
-    after = elbo_terms(agent, w), readout_r2(agent, train, held_out)
 
-    print(f"{updates} model-only updates ({args.preset} preset, batch {cfg.model_batch_size}, "
+    print(f"{done} model-only updates ({args.preset} preset, batch {cfg.model_batch_size}, "
           f"{args.threads} thread) in {seconds:.0f} s\n")  # fmt: skip
-    print("| held out | at initialisation | after pretraining |")
-    print("|---|---:|---:|")
+    print("| held out, after N updates | " + " | ".join(str(n) for n, _, _ in points) + " |")
+    print("|---|" + "---:|" * len(points))
     for key in ("kl", "image_log_likelihood", "reward_log_likelihood", "image_mse"):
-        print(f"| {key} | {before[0][key]:.4g} | {after[0][key]:.4g} |")
-    elbo = [
-        t["image_log_likelihood"] + t["reward_log_likelihood"] - t["kl"]
-        for t in (before[0], after[0])
-    ]
-    print(f"| ELBO | {elbo[0]:.4g} | {elbo[1]:.4g} |")
+        print(f"| {key} | " + " | ".join(f"{t[key]:.4g}" for _, t, _ in points) + " |")
+    elbo = [t["image_log_likelihood"] + t["reward_log_likelihood"] - t["kl"] for _, t, _ in points]
+    print("| ELBO | " + " | ".join(f"{e:.4g}" for e in elbo) + " |")
     for k, name in enumerate(QUANTITIES):
-        print(f"| R^2 {name} | {before[1][k]:.3f} | {after[1][k]:.3f} |")
+        print(f"| R^2 {name} | " + " | ".join(f"{r[k]:.3f}" for _, _, r in points) + " |")
 
 
 if __name__ == "__main__":

@@ -370,3 +370,22 @@ def test_a_debug_run_through_the_command_line(cli, tmp_path):
     assert [int(r["step"]) for r in rows] == [125, 250]  # the table's repeat 8: 125 steps
     learned = [r for r in rows if r["model_loss"] != ""]
     assert learned and all(math.isfinite(float(r[k])) for r in learned for k in SLACAgent.metrics)
+
+
+def test_several_cameras_are_stacked_on_channels_and_all_decoded():
+    torch.manual_seed(0)
+    cfg = resolve("slac", TASK, 0, "debug").agent
+    agent = SLACAgent(cfg, (2, 3, SIZE, SIZE), 1, torch.device("cpu"))
+    replay = Replay(1000, 1, 20, 1, seed=0)
+    rng = np.random.default_rng(0)
+    replay.start_episode(rng.integers(0, 256, (2, 3, SIZE, SIZE), dtype=np.uint8))
+    for t in range(20):
+        frame = rng.integers(0, 256, (2, 3, SIZE, SIZE), dtype=np.uint8)
+        replay.add(rng.uniform(-1, 1, 1), 0.0, 1.0, frame, t == 19)
+    w = agent.window(replay, 2)
+    assert w["images"].shape[2:] == (6, SIZE, SIZE)  # (B, T + 1, views x 3, H, W)
+    z = torch.zeros(1, cfg.z1_dim + cfg.z2_dim)
+    assert agent.nets.model.decoder(z).shape == (1, 6, SIZE, SIZE)
+    assert math.isfinite(agent.update(replay, 1)["image_log_likelihood"])
+    obs = replay.episodes[0].frames[0]
+    assert agent.act(obs, sample=False, first=True).shape == (1,)
