@@ -323,6 +323,7 @@ class SLACAgent:
         first: bool = False,
         prev_action: np.ndarray | None = None,
     ) -> np.ndarray:
+        obs = np.array(obs)  # the history keeps its own copy of each frame
         if first:
             # `filter_before_first_step`: the first frame stands in for those before it,
             # with zero actions.
