@@ -10,10 +10,13 @@ after, on the held-out episodes:
 - the ELBO's terms per window of T + 1 frames (summed over time, averaged over windows, one
   fixed draw of the filter's noise): KL, image and reward log-likelihood, and the image's
   mean squared error per pixel;
+- the same mean squared error for the training frames' mean image (what a decoder that
+  draws the background alone reaches);
 - a linear read-out (least squares on standardised features with an intercept, fitted on
   the training episodes) of the cart's position and the pole angle's cosine and sine from
-  `features(obs)`, the filter's first step at its mean on a single frame: R^2 per quantity
-  on the held-out frames.
+  `features(obs)`, the filter's first step at its mean on a single frame, and from the
+  filter's state z_T at its means after the frame's last T + 1 frames (what the critic reads,
+  as a sample): R^2 per quantity on the held-out frames.
 
 python experiments/slac_model_probe.py [--episodes 20] [--held-out 5] [--updates 2000[,N...]]
 """
@@ -100,18 +103,47 @@ def readout_r2(agent: SLACAgent, train, held_out) -> np.ndarray:
         x = np.concatenate([feats.numpy(), np.ones((len(frames), 1))], axis=1)
         return x, np.concatenate([ep[3] for ep in episodes])
 
-    x, y = design(train)
-    # Features standardised by the training frames' mean and std before the least squares:
-    # a penalty or a scale on raw features would favour the large, constant ones.
+    return _fit_r2(design(train), design(held_out))
+
+
+def _fit_r2(train: tuple[np.ndarray, np.ndarray], held_out: tuple[np.ndarray, np.ndarray]):
+    """Least squares from features (with a last column of ones) to states, fitted on `train`;
+    R^2 per quantity on `held_out`. The features are standardised by the training rows' mean
+    and std first: a penalty or a scale on raw features would favour the large, constant
+    ones."""
+    x, y = train
     mean, std = x[:, :-1].mean(0), x[:, :-1].std(0) + 1e-8
 
     def standard(x: np.ndarray) -> np.ndarray:
         return np.concatenate([(x[:, :-1] - mean) / std, x[:, -1:]], axis=1)
 
     coef = np.linalg.lstsq(standard(x), y, rcond=None)[0]
-    x, y = design(held_out)
+    x, y = held_out
     residual = ((y - standard(x) @ coef) ** 2).sum(0)
     return 1.0 - residual / ((y - y.mean(0)) ** 2).sum(0)
+
+
+def filter_readout_r2(agent: SLACAgent, train, held_out) -> np.ndarray:
+    """R^2 of the same read-out from the filter's state at its means, z_T = (z1_T, z2_T), run
+    over each frame's last T + 1 frames and the T actions between them: what the critic
+    reads (as a sample), for every frame with T before it in its episode."""
+    t_len = agent.cfg.sequence_length
+    model = agent.nets.model
+
+    def design(episodes):
+        feats, states = [], []
+        for frames, actions, _, state in episodes:
+            with torch.no_grad():
+                f = model.compressor(torch.as_tensor(frames[:, 0]).float() / 255.0)
+                a = torch.as_tensor(actions)
+                idx = torch.arange(t_len + 1) + torch.arange(len(frames) - t_len)[:, None]
+                post = model.posterior(f[idx], a[idx[:, :-1]], sample=False)
+            feats.append(post.z[:, -1].numpy())
+            states.append(state[t_len:])
+        x = np.concatenate(feats)
+        return np.concatenate([x, np.ones((len(x), 1))], axis=1), np.concatenate(states)
+
+    return _fit_r2(design(train), design(held_out))
 
 
 def main() -> None:
@@ -145,29 +177,51 @@ def main() -> None:
             replay.add(actions[t], float(rewards[t]), 1.0, frames[t + 1], t == len(actions) - 1)
     print(f"collected {args.episodes} + {args.held_out} episodes of {steps} steps "
           f"in {time.perf_counter() - began:.0f} s")  # fmt: skip
+    # The floor a decoder reaches by drawing the background alone: the training frames' mean.
+    mean_image = np.concatenate([ep[0] for ep in train])[:, 0].mean(0) / 255.0
+    w_frames = windows(held_out, cfg.sequence_length, args.windows, args.seed)["images"]
+    floor = ((w_frames - torch.as_tensor(mean_image).float()) ** 2).mean().item()
+    print(f"image_mse of the training frames' mean image on the held-out windows: {floor:.4g}")
 
     torch.manual_seed(args.seed)
     agent = SLACAgent(cfg, (1, 3, 64, 64), 1, torch.device("cpu"))
     w = windows(held_out, cfg.sequence_length, args.windows, args.seed)
-    points = [(0, elbo_terms(agent, w), readout_r2(agent, train, held_out))]
+
+    def measure(n: int):
+        return (
+            n,
+            elbo_terms(agent, w),
+            readout_r2(agent, train, held_out),
+            filter_readout_r2(agent, train, held_out),
+        )
+
+    points = [measure(0)]
     began, done = time.perf_counter(), 0
     for target in milestones:
         for i in range(done, target):
             agent.pretrain(replay, i)
         done = target
-        points.append((done, elbo_terms(agent, w), readout_r2(agent, train, held_out)))
+        points.append(measure(done))
     seconds = time.perf_counter() - began
 
     print(f"{done} model-only updates ({args.preset} preset, batch {cfg.model_batch_size}, "
           f"{args.threads} thread) in {seconds:.0f} s\n")  # fmt: skip
-    print("| held out, after N updates | " + " | ".join(str(n) for n, _, _ in points) + " |")
+    print("| held out, after N updates | " + " | ".join(str(p[0]) for p in points) + " |")
     print("|---|" + "---:|" * len(points))
     for key in ("kl", "image_log_likelihood", "reward_log_likelihood", "image_mse"):
-        print(f"| {key} | " + " | ".join(f"{t[key]:.4g}" for _, t, _ in points) + " |")
-    elbo = [t["image_log_likelihood"] + t["reward_log_likelihood"] - t["kl"] for _, t, _ in points]
+        print(f"| {key} | " + " | ".join(f"{p[1][key]:.4g}" for p in points) + " |")
+    elbo = [
+        p[1]["image_log_likelihood"] + p[1]["reward_log_likelihood"] - p[1]["kl"] for p in points
+    ]
     print("| ELBO | " + " | ".join(f"{e:.4g}" for e in elbo) + " |")
     for k, name in enumerate(QUANTITIES):
-        print(f"| R^2 {name} | " + " | ".join(f"{r[k]:.3f}" for _, _, r in points) + " |")
+        print(
+            f"| R^2 {name}, features(obs) | " + " | ".join(f"{p[2][k]:.3f}" for p in points) + " |"
+        )
+    for k, name in enumerate(QUANTITIES):
+        print(
+            f"| R^2 {name}, filter's z_T | " + " | ".join(f"{p[3][k]:.3f}" for p in points) + " |"
+        )
 
 
 if __name__ == "__main__":

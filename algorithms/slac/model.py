@@ -179,21 +179,26 @@ class LatentModel(nn.Module):
         self.decoder = Decoder(z1_dim + z2_dim, in_channels, depth)
         self.apply(glorot_init)
 
-    def posterior(self, features: torch.Tensor, actions: torch.Tensor) -> Posterior:
+    def posterior(
+        self, features: torch.Tensor, actions: torch.Tensor, sample: bool = True
+    ) -> Posterior:
         """Filters a window: features (B, T + 1, F) of x_0..x_T, actions (B, T, A) of
         a_0..a_T-1. Samples are drawn in the order z1_0, z2_0, z1_1, z2_1, ... (the port's),
-        each reparameterized."""
+        each reparameterized; `sample=False` runs the filter on its means instead (for
+        read-outs)."""
+
+        def draw(mean: torch.Tensor, std: torch.Tensor) -> torch.Tensor:
+            return mean + std * torch.randn_like(std) if sample else mean
+
         z1_mean, z1_std = self.z1_first_posterior(features[:, 0])
-        z1 = z1_mean + z1_std * torch.randn_like(z1_std)
-        z2_mean, z2_std = self.z2_first(z1)
-        z2 = z2_mean + z2_std * torch.randn_like(z2_std)
+        z1 = draw(z1_mean, z1_std)
+        z2 = draw(*self.z2_first(z1))
         means, stds, z1s, z2s = [z1_mean], [z1_std], [z1], [z2]
         for t in range(1, features.shape[1]):
             a = actions[:, t - 1]
             z1_mean, z1_std = self.z1_posterior(features[:, t], z2, a)
-            z1 = z1_mean + z1_std * torch.randn_like(z1_std)
-            z2_mean, z2_std = self.z2_next(z1, z2, a)
-            z2 = z2_mean + z2_std * torch.randn_like(z2_std)
+            z1 = draw(z1_mean, z1_std)
+            z2 = draw(*self.z2_next(z1, z2, a))
             means.append(z1_mean)
             stds.append(z1_std)
             z1s.append(z1)
