@@ -140,6 +140,9 @@ class DMCEnv(gym.Env):
         return self._frames[-1]
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
+        # gymnasium's `np_random`, seeded as its API asks; nothing here draws from it: the
+        # episode's randomness is the task's own RandomState, seeded below and checkpointed.
+        super().reset(seed=seed)
         if seed is not None:
             self._env.task.random.seed(seed)
         self._env.reset()

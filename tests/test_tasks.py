@@ -1,7 +1,10 @@
 """The DMC pixel environments, with real MuJoCo rendering."""
 
+import warnings
+
 import numpy as np
 import pytest
+from gymnasium.utils.env_checker import check_env
 
 from tasks import DMC_RANGE, PAPER_TASKS, SUITES, TASKS, make_env
 
@@ -97,3 +100,19 @@ def test_actions_are_scaled_from_unit_box():
     with pytest.raises(ValueError, match="action shape"):
         env.reset()
         env.step(np.zeros(3, dtype=np.float32))
+
+
+def test_gymnasiums_env_checker_passes():
+    """gymnasium's own API check: spaces, reset's seeding (`super().reset(seed=seed)`), the
+    types step returns, determinism of a seeded reset and step, fresh arrays on every call.
+    skip_render_check: the environment declares no render modes (it renders its observations
+    itself), and with no gymnasium registration (`env.spec`) the checker could only warn that
+    it cannot make the environment again to try them."""
+    env = make(size=16, stack=3)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        check_env(env, skip_render_check=True)
+    # The checker compares seeded resets' observations only for registered environments.
+    first = env.reset(seed=123)[0]
+    env.step(env.action_space.sample())
+    np.testing.assert_array_equal(env.reset(seed=123)[0], first)
