@@ -290,7 +290,8 @@ def cmd_list(args: argparse.Namespace) -> int:
     print("tasks:")
     for spec in TASKS.values():
         note = "" if spec.in_paper else "  (validation, not in the paper)"
-        print(f"  {spec.id:28s} action_repeat={spec.action_repeat}{note}")
+        cameras = ",".join(map(str, spec.cameras))
+        print(f"  {spec.id:28s} action_repeat={spec.action_repeat} cameras={cameras}{note}")
 
     def show(cls, presets: dict[str, dict]) -> None:
         docs = field_docs(cls)

@@ -37,6 +37,11 @@ class TrainConfig:
     """Episodes per evaluation, with the policy's mean action (RAD and DrQ use 10)."""
     action_repeat: int = 0
     """Simulator steps per agent step; 0 takes the task table's value."""
+    cameras: tuple[int, ...] = ()
+    """The task model's cameras rendered as the observation's views, by MuJoCo camera id, in
+    this order (`--set cameras=0,1`: cheetah's side and back); empty takes the task table's
+    cameras ((0,) for every DMC task). config.json keeps this setting here and the cameras
+    rendered at its top level (`cameras`)."""
 
     def __post_init__(self) -> None:
         for name in ("frames", "eval_every_frames", "eval_episodes"):
@@ -44,6 +49,13 @@ class TrainConfig:
                 raise ValueError(f"{name}={getattr(self, name)} must be > 0")
         if self.action_repeat < 0:
             raise ValueError(f"action_repeat={self.action_repeat} must be >= 0")
+        if any(c < 0 for c in self.cameras):
+            raise ValueError(f"cameras={_ids(self.cameras)}: camera ids must be >= 0")
+
+
+def _ids(cameras: tuple[int, ...]) -> str:
+    """Camera ids as `--set cameras=` takes them."""
+    return ",".join(map(str, cameras))
 
 
 TRAIN_PRESETS: dict[str, dict] = {
@@ -136,6 +148,11 @@ class ResolvedConfig:
         return self.train.action_repeat or TASKS[self.task].action_repeat
 
     @property
+    def cameras(self) -> tuple[int, ...]:
+        """The cameras rendered as views: `train.cameras`, else the task table's."""
+        return self.train.cameras or TASKS[self.task].cameras
+
+    @property
     def sections(self) -> dict[str, type]:
         """The config dataclass of each section of `to_dict` (the store's identity check reads
         their defaults and field metadata)."""
@@ -153,6 +170,7 @@ class ResolvedConfig:
             "train": dataclasses.asdict(self.train) | {"action_repeat": self.action_repeat},
             "agent": dataclasses.asdict(self.agent),
             "overrides": dict(self.overrides),
+            "cameras": list(self.cameras),
             "return_range": list(spec.return_range),
             "episode_frames": spec.episode_frames,
         }
@@ -253,7 +271,22 @@ def resolve(
         raise UserError(f"{algo} on {task}: {err}") from None
     resolved = ResolvedConfig(algo, task, seed, preset, train, agent, parsed)
     _check_grid(resolved)
+    _check_cameras(resolved)
     return resolved
+
+
+def _check_cameras(cfg: ResolvedConfig) -> None:
+    """Cameras set off the task table's exist in the task's model (which is loaded to count
+    them only then, so that the usual resolve needs no MuJoCo)."""
+    spec = TASKS[cfg.task]
+    if not cfg.train.cameras or spec.suite != "dmc":
+        return
+    from tasks.dmc import camera_count, check_cameras
+
+    try:
+        check_cameras(spec, cfg.train.cameras, camera_count(spec))
+    except ValueError as err:
+        raise UserError(f"--set {err}") from None
 
 
 def _check_grid(cfg: ResolvedConfig) -> None:

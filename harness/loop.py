@@ -134,6 +134,7 @@ def default_env_factory(cfg: ResolvedConfig, seed: int):
         render_size=cfg.agent.render_size,
         frame_stack=cfg.agent.frame_stack,
         action_repeat=cfg.action_repeat,
+        cameras=cfg.cameras,
     )
 
 

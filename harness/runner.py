@@ -13,6 +13,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import itertools
+import json
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -59,7 +60,8 @@ class Run:
             spec["overrides"],
         )
         cfg = dataclasses.replace(cfg, variant=spec["variant"])
-        if cfg.to_dict() != spec["config"]:
+        # Compared as JSON holds them (tuples as lists): the local executor's spec came as JSON.
+        if json.loads(json.dumps(cfg.to_dict())) != json.loads(json.dumps(spec["config"])):
             diffs = store.config_differences(spec["config"], cfg.to_dict())
             raise RuntimeError(
                 f"the run's config resolves differently here than where it was submitted "

@@ -3,14 +3,17 @@
 The wrapper chain is one class with three visible steps: action repeat (rewards summed,
 stops at the episode's end), rendering the last simulator state of the repeat only, and
 frame stacking per camera. Observations are uint8 arrays of shape
-(views, 3 * frame_stack, H, W): the views axis is always there (one camera here; the paper
-makes its DMC views later, at batch time, by random crops).
+(views, 3 * frame_stack, H, W), one view per camera rendered: the views axis is always there
+(the task table's one camera unless `cameras` names others; the paper makes its DMC views
+later, at batch time, by random crops).
 """
 
 from __future__ import annotations
 
+import logging
 import os
 from collections import deque
+from functools import cache
 
 os.environ.setdefault("MUJOCO_GL", "egl")  # before dm_control picks its renderer
 
@@ -31,6 +34,37 @@ INTEGRATION = mjtState.mjSTATE_INTEGRATION
 forces, mocap and equality states; what `mj_step` reads."""
 
 
+@cache
+def camera_count(spec: TaskSpec) -> int:
+    """How many cameras the task's MuJoCo model has (cheetah: 2, side and back). Quietly:
+    what compiling the model logs (cheetah.xml's deprecated `settotalmass`, which dm_control
+    passes to the `absl` logger) is for the run that builds the environment to say."""
+    absl = logging.getLogger("absl")
+    level = absl.level
+    absl.setLevel(logging.ERROR)
+    try:
+        env = suite.load(spec.domain, spec.task)
+    finally:
+        absl.setLevel(level)
+    try:
+        return int(env.physics.model.ncam)
+    finally:
+        env.close()
+
+
+def check_cameras(spec: TaskSpec, cameras: tuple[int, ...], count: int) -> None:
+    """Raises ValueError, in one line naming the valid ids, unless `cameras` is one or more
+    of the `count` camera ids of the task's model."""
+    bad = [c for c in cameras if not 0 <= c < count]
+    if bad or not cameras:
+        ids = ",".join(map(str, cameras))
+        what = f"no camera {', '.join(map(str, bad))}" if bad else "no camera given"
+        raise ValueError(
+            f"cameras={ids}: {what}; {spec.id}'s model has {count} cameras, "
+            f"valid ids: {', '.join(map(str, range(count)))}"
+        )
+
+
 class DMCEnv(gym.Env):
     """A gymnasium-style pixel environment around one dm_control task."""
 
@@ -44,7 +78,10 @@ class DMCEnv(gym.Env):
         render_size: int,
         frame_stack: int,
         action_repeat: int,
+        cameras: tuple[int, ...] | None = None,
     ) -> None:
+        """`cameras`: the model's camera ids rendered as the views, in order (None: the task
+        table's)."""
         if action_repeat < 1 or spec.episode_frames % action_repeat:
             raise ValueError(
                 f"action_repeat={action_repeat} must divide the episode's {spec.episode_frames} frames"
@@ -53,9 +90,10 @@ class DMCEnv(gym.Env):
         self.render_size = render_size
         self.frame_stack = frame_stack
         self.action_repeat = action_repeat
-        self.cameras = spec.cameras
+        self.cameras = spec.cameras if cameras is None else tuple(cameras)
         # dm_control's own time limit is 1000 control steps for every task used here.
         self._env = suite.load(spec.domain, spec.task, task_kwargs={"random": seed})
+        check_cameras(spec, self.cameras, self._env.physics.model.ncam)
         self._steps = 0
         self._frames: deque[np.ndarray] = deque(maxlen=frame_stack)
 

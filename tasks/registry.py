@@ -77,8 +77,10 @@ def make_env(
     render_size: int,
     frame_stack: int,
     action_repeat: int | None = None,
+    cameras: tuple[int, ...] | None = None,
 ):
-    """Builds the environment for `task_id` with observations (views, 3 * frame_stack, H, W)."""
+    """Builds the environment for `task_id` with observations (views, 3 * frame_stack, H, W),
+    one view per camera of `cameras` (None: the task's own, `TaskSpec.cameras`)."""
     spec = get_task(task_id)
     if spec.suite == "dmc":
         # Imported here, not at the top: reading the task table (the aggregation, `harness
@@ -91,5 +93,6 @@ def make_env(
             render_size=render_size,
             frame_stack=frame_stack,
             action_repeat=action_repeat or spec.action_repeat,
+            cameras=cameras,
         )
     raise KeyError(f"suite {spec.suite!r} has no environment builder")

@@ -49,6 +49,14 @@ BASE = ("run", "--preset", "debug", "--no-progress")
             ["action_repeat=3"],
         ),
         (
+            ("--algo", "drq", "--task", "dmc/cheetah-run", "--set", "cameras=0,2"),
+            ["cameras=0,2", "no camera 2", "2 cameras", "valid ids: 0, 1"],
+        ),
+        (
+            ("--algo", "drq", "--task", "dmc/cheetah-run", "--set", "cameras=side"),
+            ["cameras=side", "int"],
+        ),
+        (
             ("--algo", "drq", "--task", "dmc/cartpole-swingup", "--device", "tpu"),
             ["'tpu'", "auto", "cpu", "cuda"],
         ),

@@ -25,9 +25,10 @@ def command(out, **more):
 
 
 def as_old_code_wrote_it(path):
-    """Rewrites config.json as the code before `format` and DrQ's `views` field wrote it."""
+    """Rewrites config.json as the code before `format`, DrQ's `views` field and the loop's
+    `cameras` wrote it."""
     saved = json.loads((path / "config.json").read_text())
-    del saved["format"], saved["agent"]["views"]
+    del saved["format"], saved["agent"]["views"], saved["train"]["cameras"], saved["cameras"]
     (path / "config.json").write_text(json.dumps(saved, indent=2) + "\n")
 
 
@@ -86,6 +87,24 @@ def test_the_new_field_set_off_its_default_is_another_run(tmp_path):
     with pytest.raises(UserError, match="agent.views"):  # the loop checks it too
         run(other, old.path, FakeAgent())
     assert {p.name: p.read_bytes() for p in old.path.iterdir()} == before
+
+
+def test_config_json_records_the_cameras_set_and_rendered():
+    """`train.cameras` is the setting (empty: the task table's), `cameras` what was rendered;
+    cameras set off the table's are another run, and a camera the model lacks is refused."""
+    plain = resolve("drq", "dmc/cheetah-run", 0, "debug")
+    two = resolve("drq", "dmc/cheetah-run", 0, "debug", overrides={"cameras": "0,1"})
+    saved = json.loads(json.dumps(plain.to_dict()))
+    assert (saved["train"]["cameras"], saved["cameras"]) == ([], [0])
+    assert two.cameras == (0, 1) and two.to_dict()["cameras"] == [0, 1]
+    assert identity.config_differences(saved, two.to_dict(), two.sections) == [
+        "train.cameras: [] -> (0, 1)"
+    ]
+    with pytest.raises(UserError) as err:
+        resolve("drq", "dmc/cheetah-run", 0, "debug", overrides={"cameras": "1,2"})
+    assert one_line(err) == (
+        "--set cameras=1,2: no camera 2; dmc/cheetah-run's model has 2 cameras, valid ids: 0, 1"
+    )
 
 
 def test_a_stored_field_the_code_no_longer_has_is_a_difference_unless_retired(

@@ -2,6 +2,7 @@
 
 import dataclasses
 import itertools
+import json
 from pathlib import Path
 
 import pytest
@@ -54,6 +55,15 @@ def test_a_run_spec_rebuilds_the_same_run(tmp_path):
         ["rad"], [TASK], None, 1, "debug", tmp_path, None, {"lr": "3e-4"}, sweep=sweep
     ):
         assert Run.from_spec(run.spec()) == dataclasses.replace(run, path=run.path.resolve())
+
+
+def test_a_run_spec_sent_as_json_rebuilds_the_same_run(tmp_path):
+    """The local executor's worker reads the spec as JSON, where tuples are lists."""
+    overrides = {"cameras": "0,1", "action_repeat": "100"}
+    [run] = expand(["drq"], ["dmc/cheetah-run"], None, 1, "debug", tmp_path, None, overrides)
+    rebuilt = Run.from_spec(json.loads(json.dumps(run.spec())))
+    assert rebuilt == dataclasses.replace(run, path=run.path.resolve())
+    assert rebuilt.config.cameras == (0, 1)
 
 
 @pytest.mark.parametrize(

@@ -72,6 +72,20 @@ def test_smoke_run_writes_the_run_folder(reference, algo):
     assert (run / "checkpoint.pt").stat().st_size > 0
 
 
+def test_a_run_with_two_of_the_models_cameras(cli, tmp_path):
+    """DrQ stacks cheetah's side and back cameras on channels; episodes of 10 agent steps
+    (action repeat 100) keep it to seconds."""
+    cli("run", "--algo", "drq", "--task", "dmc/cheetah-run", "--preset", "debug", "--seeds", "1",
+        "--set", "cameras=0,1", "--set", "action_repeat=100", "--set", "seed_steps=4",
+        "--threads", "1", "--no-progress", "--out", str(tmp_path), check=True)  # fmt: skip
+    run = tmp_path / "drq" / "dmc" / "cheetah-run" / "seed_0"
+    config = json.loads((run / "config.json").read_text())
+    assert config["train"]["cameras"] == config["cameras"] == [0, 1]
+    assert [(f, k) for f, k, _ in eval_rows(run)] == [(0, 0), (1000, 0), (2000, 0)]
+    with open(run / "train.csv") as f:
+        assert [r["critic_loss"] != "" for r in csv.DictReader(f)] == [True, True]
+
+
 def test_rerun_skips_finished_runs(reference, cli):
     out, _ = reference
     run = out / "drq" / "dmc" / "cartpole-swingup" / "seed_0"

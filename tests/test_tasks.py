@@ -116,3 +116,34 @@ def test_gymnasiums_env_checker_passes():
     first = env.reset(seed=123)[0]
     env.step(env.action_space.sample())
     np.testing.assert_array_equal(env.reset(seed=123)[0], first)
+
+
+def test_the_models_own_cameras_as_views():
+    """`cameras` renders the model's cameras as the leading views axis, in order: cheetah's
+    side (0) and back (1) views of the same state."""
+    env = make_env(
+        "dmc/cheetah-run", seed=0, render_size=32, frame_stack=3, action_repeat=4, cameras=(0, 1)
+    )
+    obs, _ = env.reset(seed=2)
+    assert obs.shape == env.observation_space.shape == (2, 9, 32, 32)
+    assert not np.array_equal(obs[0], obs[1])
+    physics = env.physics
+    for view, cam in enumerate((0, 1)):
+        np.testing.assert_array_equal(
+            obs[view, 6:9], physics.render(32, 32, camera_id=cam).transpose(2, 0, 1)
+        )
+    obs, *_ = env.step(np.zeros(6, dtype=np.float32))
+    assert obs.shape == (2, 9, 32, 32) and env.last_frame.shape == (2, 3, 32, 32)
+    back = make_env(
+        "dmc/cheetah-run", seed=0, render_size=32, frame_stack=3, action_repeat=4, cameras=(1,)
+    )
+    np.testing.assert_array_equal(back.reset(seed=2)[0][0], env.reset(seed=2)[0][1])
+
+
+def test_a_camera_the_model_lacks_fails_with_one_line():
+    with pytest.raises(ValueError) as err:
+        make_env("dmc/cheetah-run", seed=0, render_size=16, frame_stack=1, cameras=(0, 2))
+    (line,) = str(err.value).splitlines()
+    assert line == (
+        "cameras=0,2: no camera 2; dmc/cheetah-run's model has 2 cameras, valid ids: 0, 1"
+    )
