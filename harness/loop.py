@@ -4,7 +4,10 @@ Seed steps of uniform random actions, then one `agent.update` per agent step; an
 of `eval_episodes` episodes with the policy's mean action at frame 0 and every
 `eval_every_frames` frames; a checkpoint after each evaluation. Evaluations and these
 checkpoints fall on episode ends (budgets are whole episodes), so a resumed run restarts a
-fresh episode from exactly the state it saved: no evaluation point is lost or repeated.
+fresh episode from exactly the state it saved: no evaluation point is lost or repeated. An
+environment whose step info carries `success` (a bool, at every step: SAPIEN's) gets each
+evaluation episode's `success_once` (some step succeeded) and `success_at_end` (its last step
+did) in eval.csv as 1 or 0; for one that reports none (DMC) both cells are empty.
 
 An agent whose config sets `pretrain_updates` N > 0 gets a pretraining phase: once the seed
 steps are in the replay, before the first update and the next action, `agent.pretrain(replay,
@@ -494,6 +497,7 @@ class _Run:
             # Each evaluation episode has its own seed: the returns depend on the agent alone.
             obs, _ = self.eval_env.reset(seed=self.cfg.seed * 100_003 + c.frame + k)
             total, length, done = 0.0, 0, False
+            success: list[bool] = []  # each step's info["success"], where the env reports it
             first, prev_action = True, np.zeros(self.action_dim, np.float32)
             while not done:
                 if recurrent:
@@ -501,11 +505,16 @@ class _Run:
                     first, prev_action = False, np.array(action, np.float32)
                 else:
                     action = self.agent.act(obs, sample=False)
-                obs, reward, terminated, truncated, _ = self.eval_env.step(action)
+                obs, reward, terminated, truncated, info = self.eval_env.step(action)
                 total += reward
                 length += 1
                 done = terminated or truncated
-            c.eval_rows.append({"frame": c.frame, "episode": k, "return": total, "length": length})
+                if "success" in info:
+                    success.append(bool(info["success"]))
+            row = {"frame": c.frame, "episode": k, "return": total, "length": length}
+            if success:  # otherwise (DMC) eval.csv leaves both cells empty
+                row |= {"success_once": int(any(success)), "success_at_end": int(success[-1])}
+            c.eval_rows.append(row)
             returns.append(total)
         if self.writer:
             self.writer.add_scalar("eval/return", float(np.mean(returns)), c.frame)

@@ -1,11 +1,13 @@
 """Discovery and loading of a results store: what is read, and every oddity reported."""
 
+import csv
 import json
 import math
 
 import pytest
 from synthetic import write_run
 
+from harness import store
 from harness.aggregate.results import load_results
 from harness.errors import UserError
 
@@ -55,6 +57,33 @@ def test_malformed_lines_are_counted_in_one_line(tmp_path):
     results = load_results(tmp_path)
     (malformed,) = [p for p in results.problems if p.kind == "malformed"]
     assert malformed.message.startswith("2 eval.csv lines ignored")
+
+
+def test_eval_csv_with_or_without_the_success_columns_reads_the_same(tmp_path):
+    """write_run writes eval.csv as the code before `success_once`/`success_at_end` did; the
+    loop's files now carry them, filled (an env that reports success) or empty (DMC)."""
+    write_run(tmp_path / "old", "drq", "dmc/cheetah-run", 0, GRID)
+    for name, cell in (("empty", ""), ("filled", "1")):
+        path = write_run(tmp_path / name, "drq", "dmc/cheetah-run", 0, GRID)
+        with open(path / "eval.csv") as f:
+            evals = list(csv.DictReader(f))
+        cells = {"success_once": cell, "success_at_end": cell}
+        (path / "eval.csv").write_text(
+            store.csv_text(store.EVAL_COLUMNS, [r | cells for r in evals])
+        )
+        assert (path / "eval.csv").read_text().splitlines()[0].endswith("success_at_end")
+    loaded = {name: load_results(tmp_path / name) for name in ("old", "empty", "filled")}
+    assert all(r.problems == [] for r in loaded.values())
+    curves = {
+        name: [(e.frame, e.returns.tolist()) for e in r.runs[0].evaluations]
+        for name, r in loaded.items()
+    }
+    assert (
+        curves["old"]
+        == curves["empty"]
+        == curves["filled"]
+        == [(frame, returns) for frame, returns in GRID.items()]
+    )
 
 
 def test_failed_run_is_kept_apart_with_its_error(tmp_path):

@@ -145,6 +145,44 @@ def test_counts_cadence_and_schema(tmp_path):
     assert (tmp_path / "eval.csv").read_bytes() == before
 
 
+class SuccessEnv(FakeEnv):
+    """A FakeEnv that reports `success` at every step, as SAPIEN's will: by evaluation episode
+    k (its reset seed is frame + k here), never (k = 0), on frames 400-599 (k = 1), from frame
+    800 to the end (k = 2)."""
+
+    def reset(self, seed=None):
+        self.kind = (seed or 0) % 10
+        return super().reset(seed)
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = super().step(action)
+        t = self.t
+        success = (False, 400 <= t < 600, t >= 800)[self.kind % 3]
+        return obs, reward, terminated, truncated, info | {"success": success}
+
+
+def success_cells(path):
+    return [(r["episode"], r["success_once"], r["success_at_end"]) for r in rows(path)]
+
+
+def test_evaluation_rows_carry_success_where_the_env_reports_it(tmp_path):
+    cfg = config(frames=2000, episodes=3)
+    go = dict(device="cpu", make_env_fn=SuccessEnv)
+    assert train(cfg, tmp_path / "sapien", make_agent_fn=lambda *a: FakeAgent(), **go) == "done"
+    per_evaluation = [("0", "0", "0"), ("1", "1", "0"), ("2", "1", "1")]
+    assert success_cells(tmp_path / "sapien" / "eval.csv") == per_evaluation * 3
+    run(cfg, tmp_path / "dmc", FakeAgent())  # reports no success: both cells empty
+    assert success_cells(tmp_path / "dmc" / "eval.csv") == [(k, "", "") for k in "012"] * 3
+    header = (tmp_path / "dmc" / "eval.csv").read_text().splitlines()[0]
+    assert header == "frame,episode,return,length,success_once,success_at_end"
+    # The cells come back from the checkpoint with the rows on resume.
+    crashed = tmp_path / "crashed"
+    with pytest.raises(RuntimeError, match="simulated crash"):
+        train(cfg, crashed, make_agent_fn=lambda *a: FakeAgent(fail_at=200), **go)
+    assert train(cfg, crashed, make_agent_fn=lambda *a: FakeAgent(), **go) == "done"
+    assert rows(crashed / "eval.csv") == rows(tmp_path / "sapien" / "eval.csv")
+
+
 def test_final_evaluation_when_budget_is_off_the_grid(tmp_path):
     run(config(frames=3000, every=2000, episodes=1), tmp_path, FakeAgent())
     assert [int(r["frame"]) for r in rows(tmp_path / "eval.csv")] == [0, 2000, 3000]

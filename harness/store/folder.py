@@ -2,7 +2,9 @@
 
     DIR/<algo>[@<variant>]/<suite>/<task>/seed_<k>/
         config.json     the full resolved config, format version, package versions, commit
-        eval.csv        one row per evaluation episode: frame, episode, return, length
+        eval.csv        one row per evaluation episode: frame, episode, return, length,
+                        success_once, success_at_end (1 or 0; empty for an environment that
+                        reports no success, as DMC's; files of older code lack both columns)
         train.csv       one row per training episode: losses averaged over it, frames/s
         status.json     what the run's last process said: running | done | failed, the frames
                         of its last checkpoint, and (rewritten at each training episode's end)
@@ -45,7 +47,8 @@ from pathlib import Path
 from harness.errors import UserError
 from harness.store import files
 
-EVAL_COLUMNS = ("frame", "episode", "return", "length")
+EVAL_COLUMNS = ("frame", "episode", "return", "length", "success_once", "success_at_end")
+"""eval.csv's columns; readers take them by name, as older files lack the last two."""
 TRAIN_COLUMNS = ("frame", "step", "episode", "episode_return", "fps")
 STATES = ("done", "running", "stopped", "queued", "pending", "lost", "failed", "broken")
 ENDED = ("done", "failed", "lost", "broken")
