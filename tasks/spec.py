@@ -15,6 +15,8 @@ class TaskSpec:
     task: str
     action_repeat: int
     return_range: tuple[float, float]
-    cameras: tuple[int, ...] = (0,)
+    cameras: tuple[int | str, ...] = (0,)
+    """The cameras observations stack, in order: dm_control camera ids (DMC), or the names of
+    the view setting's cameras (SAPIEN: "u", "h", "d", tasks/sapien.py)."""
     episode_frames: int = 1000
     in_paper: bool = True
