@@ -1,0 +1,214 @@
+"""The SAPIEN basic manipulation task, with real rendering (Vulkan: a GPU or Mesa's lavapipe).
+
+Nothing here skips: where SAPIEN cannot render, every test fails, the first one saying why.
+"""
+
+import csv
+import json
+
+import numpy as np
+import pytest
+import sapien
+import torch
+from gymnasium.utils.env_checker import check_env
+
+from harness.loop import _arrays, _plain
+from tasks import PAPER_TASKS, SUITES, TASKS, make_env
+from tasks.sapien import CAMERA_POSES, CAMERAS, camera_pose
+
+SETTINGS = ("uh", "ud", "hd", "uhd")
+GOAL_SEEDS = (0, 3, 4)
+"""Seeds whose first frame shows the goal in every camera (the hand hides it in some others'
+u or d views at the first frame: docs/sapien.md)."""
+
+
+def task(setting: str) -> str:
+    return f"sapien/basic_manipulation-{setting}"
+
+
+def make(setting="uhd", seed=0, size=32, stack=2):
+    return make_env(task(setting), seed=seed, render_size=size, frame_stack=stack)
+
+
+def actions(n: int, seed: int = 0) -> np.ndarray:
+    return np.random.default_rng(seed).uniform(-1, 1, (n, 8)).astype(np.float32)
+
+
+def green(view: np.ndarray) -> int:
+    """Pixels of the goal's colour (pure green, shaded) in one (3, H, W) frame."""
+    r, g, b = view.astype(int)
+    return int(((g > 100) & (r < g // 2) & (b < g // 2)).sum())
+
+
+@pytest.fixture(scope="module", autouse=True)
+def uhd():
+    """One environment alive for the whole module: SAPIEN sets its renderer up (about 20 s with
+    lavapipe) when the first environment of a process is made, and again once all are gone."""
+    try:
+        sapien.render.RenderSystem()
+    except RuntimeError as err:
+        pytest.fail(f"SAPIEN cannot render here ({err}): run scripts/setup.sh", pytrace=False)
+    env = make("uhd", size=64, stack=1)
+    yield env
+    env.close()
+
+
+def test_the_task_table_has_the_four_view_settings():
+    assert SUITES["sapien"] == tuple(task(s) for s in SETTINGS)
+    assert PAPER_TASKS[8:] == SUITES["sapien"]
+    for setting in SETTINGS:
+        spec = TASKS[task(setting)]
+        assert spec.suite == "sapien" and spec.action_repeat == 1
+        assert spec.return_range == (0.0, 500.0) and spec.episode_frames == 100
+        assert spec.cameras == tuple(setting)
+    assert CAMERAS == ("u", "h", "d")
+
+
+def test_gymnasium_check_env_passes():
+    check_env(make("uhd"), skip_render_check=True)
+
+
+def test_each_setting_yields_exactly_its_cameras_in_order(uhd):
+    obs, _ = uhd.reset(seed=7)
+    views = dict(zip(CAMERAS, obs))
+    # The three cameras see one state three ways.
+    assert not np.array_equal(views["u"], views["h"])
+    assert not np.array_equal(views["u"], views["d"])
+    assert not np.array_equal(views["h"], views["d"])
+    for setting in ("uh", "ud", "hd"):
+        env = make(setting, size=64, stack=1)
+        assert env.cameras == tuple(setting)
+        obs, _ = env.reset(seed=7)
+        assert obs.shape == (len(setting), 3, 64, 64) == env.observation_space.shape
+        for view, uid in zip(obs, setting):
+            np.testing.assert_array_equal(view, views[uid], err_msg=f"{setting}: camera {uid}")
+        env.close()
+
+
+@pytest.mark.parametrize("uid", CAMERAS)
+def test_camera_rotations_are_orthonormal_and_look_at_their_targets(uid):
+    rotation = camera_pose(uid).to_transformation_matrix()[:3, :3]
+    np.testing.assert_allclose(rotation @ rotation.T, np.eye(3), atol=1e-6)
+    assert np.linalg.det(rotation) == pytest.approx(1.0, abs=1e-6)
+    eye, target, _ = (np.array(v) for v in CAMERA_POSES[uid])
+    # SAPIEN cameras look along their x axis.
+    forward = (target - eye) / np.linalg.norm(target - eye)
+    np.testing.assert_allclose(rotation[:, 0], forward, atol=1e-6)
+    np.testing.assert_allclose(camera_pose(uid).p, eye, atol=1e-6)
+
+
+def test_observation_layout_and_frame_stack():
+    env = make("uh", stack=3)
+    obs, _ = env.reset(seed=1)
+    assert obs.shape == (2, 9, 32, 32) and obs.dtype == np.uint8
+    np.testing.assert_array_equal(obs[:, 0:3], obs[:, 6:9])  # the first frame, three times
+    first = obs[:, 6:9].copy()
+    obs, *_ = env.step(actions(1)[0])
+    np.testing.assert_array_equal(obs[:, 3:6], first)
+    np.testing.assert_array_equal(obs[:, 6:9], env.last_frame)
+    assert not np.array_equal(obs[:, 6:9], first)
+    assert env.action_space.shape == (8,)
+    with pytest.raises(ValueError, match="action shape"):
+        env.step(np.zeros(7, dtype=np.float32))
+
+
+def test_seeds_alone_decide_the_episodes():
+    a, b = make(seed=5), make(seed=5)
+    first, _ = a.reset()
+    # The agent's use of torch's global generator changes nothing: the cube and goal are drawn
+    # from the episode's seed, which the wrapper's own generator gives.
+    torch.manual_seed(123)
+    torch.rand(100)
+    np.testing.assert_array_equal(b.reset()[0], first)
+    np.testing.assert_array_equal(a.reset(seed=5)[0], first)  # reset(seed) reseeds the wrapper
+    assert not np.array_equal(a.reset(seed=6)[0], first)
+    # The next episode of one seed is another episode.
+    assert not np.array_equal(b.reset()[0], first)
+    for env in (a, b):
+        env.close()
+
+
+def test_an_episode_is_100_steps_and_success_does_not_end_it():
+    env = make("uh", size=16, stack=1)
+    env.reset(seed=2)
+    for t, action in enumerate(actions(100)):
+        _, reward, terminated, truncated, info = env.step(action)
+        assert 0.0 <= reward <= 5.0
+        assert info["discount"] == 1.0 and info["frames"] == t + 1
+        assert type(info["success"]) is bool
+        assert not terminated and truncated == (t == 99), t
+
+
+def test_a_solved_state_is_a_success_worth_5():
+    env = make("uh", size=16, stack=1)
+    env.reset(seed=3)
+    scene = env.maniskill
+    # The cube resting at the goal, the arm holding still (a zero arm action keeps its joints).
+    scene.goal_site.set_pose(scene.cube.pose)
+    _, reward, terminated, truncated, info = env.step(np.zeros(8, dtype=np.float32))
+    assert info["success"] is True and reward == 5.0
+    assert not terminated and not truncated
+    # Away from it, no success, and less.
+    env.reset(seed=3)
+    _, reward, *_, info = env.step(np.zeros(8, dtype=np.float32))
+    assert info["success"] is False and reward < 5.0
+
+
+@pytest.mark.parametrize("seed", GOAL_SEEDS)
+def test_the_goal_is_visible_in_every_camera(uhd, seed):
+    obs, _ = uhd.reset(seed=seed)
+    assert all(green(view) > 0 for view in obs), [green(v) for v in obs]
+    # The colour is the goal's: with the goal moved out of sight, no camera shows it.
+    scene = uhd.maniskill
+    scene.goal_site.set_pose(sapien.Pose(p=[5.0, 5.0, 5.0]))
+    images = scene.get_obs()["sensor_data"]
+    assert all(green(images[uid]["rgb"][0].numpy().transpose(2, 0, 1)) == 0 for uid in CAMERAS)
+
+
+def test_a_checkpoint_mid_episode_continues_exactly(tmp_path):
+    steps = actions(40, seed=1)
+    env = make(seed=4)
+    env.reset()
+    for action in steps[:20]:
+        env.step(action)
+    path = tmp_path / "env.pt"
+    torch.save({"env": _plain(env.get_state()), "rng": env.get_rng_state()}, path)
+    ahead = [env.step(action) for action in steps[20:]]
+    next_episode = env.reset()[0]
+    # Another environment of the task, with another history, resumed from the checkpoint.
+    other = make(seed=9)
+    other.reset()
+    for action in steps[:7]:
+        other.step(-action)
+    saved = torch.load(path, weights_only=True)
+    other.set_state(_arrays(saved["env"]))
+    other.set_rng_state(saved["rng"])
+    for t, (action, want) in enumerate(zip(steps[20:], ahead)):
+        got = other.step(action)
+        np.testing.assert_array_equal(got[0], want[0], err_msg=f"step {20 + t}")
+        assert got[1:] == want[1:], f"step {20 + t}"
+    np.testing.assert_array_equal(other.reset()[0], next_episode)
+
+
+def eval_rows(run):
+    with open(run / "eval.csv") as f:
+        return list(csv.DictReader(f))
+
+
+@pytest.mark.parametrize(
+    ("algos", "setting"), [("drq,smuco", "uhd"), ("rad", "uh")], ids=["drq-smuco-uhd", "rad-uh"]
+)
+def test_debug_runs_through_the_cli(cli, tmp_path, algos, setting):
+    # One training episode (50 seed steps, then 50 updates) between two evaluations.
+    sets = ("--set", "eval_every_frames=100")
+    cli(*("run", "--algo", algos, "--task", task(setting), "--preset", "debug", "--frames", "100"),
+        *sets, "--out", str(tmp_path), "--threads", "1", "--no-progress", check=True)  # fmt: skip
+    for algo in algos.split(","):
+        run = tmp_path / algo / "sapien" / f"basic_manipulation-{setting}" / "seed_0"
+        rows = eval_rows(run)
+        assert [(r["frame"], r["episode"], r["length"]) for r in rows] == [
+            ("0", "0", "100"),
+            ("100", "0", "100"),
+        ]
+        assert all(0.0 <= float(r["return"]) <= 500.0 for r in rows)
+        assert json.loads((run / "status.json").read_text())["state"] == "done"
