@@ -1,10 +1,11 @@
-"""Environment frames per second: the harness's DMC env against raw dm_control, same run.
+"""Environment frames per second: the harness's env against the raw simulator, same run.
 
-Raw = `physics` stepping `action_repeat` times and one `physics.render` per agent step (the
-least any pixel wrapper must do); harness = `tasks.make_env(...).step`, which adds action
+Raw, for DMC = `physics` stepping `action_repeat` times and one `physics.render` per agent step
+(the least any pixel wrapper must do); for SAPIEN = ManiSkill's own `step` of the scene, which
+renders every camera of the setting. Harness = `tasks.make_env(...).step`, which adds action
 scaling, reward summing and the per-camera frame stack.
 
-    python benchmarks/env_fps.py [--task dmc/cartpole-swingup] [--size 84] [--steps 300]
+    python benchmarks/env_fps.py [--task dmc/cartpole-swingup] [--size 64,84] [--steps 300]
 """
 
 from __future__ import annotations
@@ -21,8 +22,31 @@ from dm_control import suite  # noqa: E402
 from tasks import TASKS, make_env  # noqa: E402
 
 
+def raw_sapien_fps(task_id: str, size: int, steps: int) -> float:
+    from tasks.sapien import CONTROL_MODE, BasicManipulationEnv, render_backend
+
+    env = BasicManipulationEnv(
+        cameras=TASKS[task_id].cameras,
+        image_size=size,
+        obs_mode="rgb",
+        control_mode=CONTROL_MODE,
+        sim_backend="cpu",
+        render_backend=render_backend(),
+    )
+    env.reset(seed=0)
+    rng = np.random.default_rng(0)
+    start = time.perf_counter()
+    for _ in range(steps):
+        env.step(rng.uniform(-1, 1, env.single_action_space.shape).astype(np.float32))
+    fps = steps / (time.perf_counter() - start)
+    env.close()
+    return fps
+
+
 def raw_fps(task_id: str, size: int, steps: int) -> float:
     spec = TASKS[task_id]
+    if spec.suite == "sapien":
+        return raw_sapien_fps(task_id, size, steps)
     env = suite.load(spec.domain, spec.task, task_kwargs={"random": 0})
     env.reset()
     rng = np.random.default_rng(0)
@@ -57,21 +81,28 @@ def harness_fps(task_id: str, size: int, steps: int) -> float:
 def main() -> None:
     p = argparse.ArgumentParser()
     p.add_argument("--task", default="dmc/cartpole-swingup,dmc/walker-walk")
-    p.add_argument("--size", type=int, default=84)
+    p.add_argument("--size", default="84", help="render sizes in pixels, comma-separated")
     p.add_argument("--steps", type=int, default=300)
     args = p.parse_args()
     print(
-        "| task | action repeat | render px | raw dm_control frames/s | harness frames/s | harness / raw |"
+        "| task | action repeat | render px | raw simulator frames/s | harness frames/s "
+        "| harness / raw |"
     )
     print("|---|---|---|---|---|---|")
     for task in args.task.split(","):
-        raw_fps(task, args.size, 20)  # warm the renderer
-        raw = raw_fps(task, args.size, args.steps)
-        ours = harness_fps(task, args.size, args.steps)
-        print(
-            f"| {task} | {TASKS[task].action_repeat} | {args.size} | {raw:.0f} | {ours:.0f} | {ours / raw:.2f} |",
-            flush=True,
-        )
+        for size in map(int, args.size.split(",")):
+            # SAPIEN sets its renderer up (about 20 s on lavapipe) when a process makes its
+            # first environment, and again once all are gone: one held open spares the others.
+            held = make_env(task, seed=0, render_size=size, frame_stack=1)
+            raw_fps(task, size, 20)  # warm the renderer
+            raw = raw_fps(task, size, args.steps)
+            ours = harness_fps(task, size, args.steps)
+            held.close()
+            repeat = TASKS[task].action_repeat
+            print(
+                f"| {task} | {repeat} | {size} | {raw:.1f} | {ours:.1f} | {ours / raw:.2f} |",
+                flush=True,
+            )
 
 
 if __name__ == "__main__":
