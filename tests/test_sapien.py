@@ -12,7 +12,8 @@ import sapien
 import torch
 from gymnasium.utils.env_checker import check_env
 
-from harness.loop import _arrays, _plain
+from harness.config import resolve
+from harness.loop import StopRequest, _arrays, _plain, default_agent_factory, train
 from tasks import PAPER_TASKS, SUITES, TASKS, make_env
 from tasks.sapien import CAMERA_POSES, CAMERAS, camera_pose
 
@@ -193,6 +194,34 @@ def test_a_checkpoint_mid_episode_continues_exactly(tmp_path):
 def eval_rows(run):
     with open(run / "eval.csv") as f:
         return list(csv.DictReader(f))
+
+
+def test_a_run_stopped_mid_episode_resumes_as_if_never_stopped(tmp_path):
+    # A stop request (what the Slurm executor makes of a preemption) at step 60, after the 50
+    # seed steps: the checkpoint keeps the open episode, which a fresh environment resumes.
+    cfg = resolve("drq", task("uh"), 0, "debug", 100, {"eval_every_frames": "100"})
+    cpu = dict(device="cpu", threads=1)
+    assert train(cfg, tmp_path / "reference", **cpu) == "done"
+    stop = StopRequest()
+
+    def stopping_agent(*args):
+        agent = default_agent_factory(*args)
+        update = agent.update
+
+        def update_then_stop(replay, step):
+            if step == 60:
+                stop.set()
+            return update(replay, step)
+
+        agent.update = update_then_stop
+        return agent
+
+    stopped = tmp_path / "stopped"
+    assert train(cfg, stopped, make_agent_fn=stopping_agent, stop=stop, **cpu) == "stopped"
+    episode = torch.load(stopped / "checkpoint.pt", weights_only=True)["episode"]
+    assert episode["env"]["frames"] == 60 and episode["env"]["actions"].shape == (60, 8)
+    assert train(cfg, stopped, **cpu) == "done"
+    assert eval_rows(stopped) == eval_rows(tmp_path / "reference")
 
 
 @pytest.mark.parametrize(
