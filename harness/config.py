@@ -279,8 +279,15 @@ def _check_cameras(cfg: ResolvedConfig) -> None:
     """Cameras set off the task table's exist in the task's model (which is loaded to count
     them only then, so that the usual resolve needs no MuJoCo)."""
     spec = TASKS[cfg.task]
-    if not cfg.train.cameras or spec.suite != "dmc":
+    if not cfg.train.cameras:
         return
+    if spec.suite != "dmc":
+        settings = ", ".join(t for t in TASKS if TASKS[t].domain == spec.domain)
+        raise UserError(
+            f"--set cameras={_ids(cfg.train.cameras)}: {cfg.task}'s cameras are its view "
+            f"setting's ({','.join(map(str, spec.cameras))}); cameras applies to DMC tasks "
+            f"only; choose the setting by task id: {settings}"
+        )
     from tasks.dmc import camera_count, check_cameras
 
     try:

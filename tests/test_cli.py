@@ -57,6 +57,10 @@ BASE = ("run", "--preset", "debug", "--no-progress")
             ["cameras=side", "int"],
         ),
         (
+            ("--algo", "drq", "--task", "sapien/basic_manipulation-uh", "--set", "cameras=0"),
+            ["cameras=0", "(u,h)", "DMC tasks only", "sapien/basic_manipulation-uhd"],
+        ),
+        (
             ("--algo", "drq", "--task", "dmc/cartpole-swingup", "--device", "tpu"),
             ["'tpu'", "auto", "cpu", "cuda"],
         ),
