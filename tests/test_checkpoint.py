@@ -232,9 +232,10 @@ def test_an_episode_in_progress_goes_on_exactly_in_a_fresh_environment(tmp_path,
         fresh.close()
 
 
-def test_every_task_changes_only_the_saved_model_arrays_when_an_episode_starts():
+def test_every_dmc_task_changes_only_the_saved_model_arrays_when_an_episode_starts():
     """A fresh environment takes a mid-episode state without a reset: what a reset sets in the
-    model must be in the state (`EPISODE_MODEL_FIELDS`)."""
+    MuJoCo model must be in the state (`EPISODE_MODEL_FIELDS`). (SAPIEN's state is the
+    episode's seed and actions, replayed: tests/test_sapien.py.)"""
 
     def model_arrays(env):
         model = env.physics.model.ptr
@@ -242,7 +243,7 @@ def test_every_task_changes_only_the_saved_model_arrays_when_an_episode_starts()
         return {n: getattr(model, n).copy() for n in names if type(getattr(model, n)) is np.ndarray}
 
     changed = set()
-    for task in TASKS:
+    for task in (t for t, spec in TASKS.items() if spec.suite == "dmc"):
         env = make_env(task, seed=0, render_size=16, frame_stack=1)
         try:
             built = model_arrays(env)
