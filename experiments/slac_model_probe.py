@@ -19,6 +19,7 @@ after, on the held-out episodes:
   as a sample): R^2 per quantity on the held-out frames.
 
 python experiments/slac_model_probe.py [--episodes 20] [--held-out 5] [--updates 2000[,N...]]
+    [--set KEY=VALUE ...] [--picture PATH]
 """
 
 from __future__ import annotations
@@ -34,7 +35,7 @@ import torch  # noqa: E402
 
 from algorithms.common.replay import Replay  # noqa: E402
 from algorithms.slac.agent import SLACAgent  # noqa: E402
-from harness.config import resolve  # noqa: E402
+from harness.config import parse_overrides, resolve  # noqa: E402
 from tasks import make_env  # noqa: E402
 
 TASK = "dmc/cartpole-swingup"
@@ -94,6 +95,20 @@ def elbo_terms(agent: SLACAgent, w: dict[str, torch.Tensor]) -> dict[str, float]
     torch.manual_seed(0)  # the same filter noise before and after
     _, terms = agent.nets.model.loss(w["images"], w["action"], w["reward"])
     return {k: v.item() for k, v in terms.items()}
+
+
+@torch.no_grad()
+def reconstructions(agent: SLACAgent, w: dict[str, torch.Tensor], count: int = 4) -> np.ndarray:
+    """The first `count` held-out windows' first four frames above the decoder's means at
+    the filter's means: (2 * count * 64, 4 * 64, 3) uint8."""
+    model = agent.nets.model
+    images = w["images"][:count]
+    post = model.posterior(model.compressor(images), w["action"][:count], sample=False)
+    out = model.decoder(post.z).clamp(0.0, 1.0)
+    rows = []
+    for target, drawn in zip(images[:, :4], out[:, :4]):
+        rows += [torch.cat(list(target), 2), torch.cat(list(drawn), 2)]
+    return (torch.cat(rows, 1).permute(1, 2, 0).numpy() * 255).round().astype(np.uint8)
 
 
 def readout_r2(agent: SLACAgent, train, held_out) -> np.ndarray:
@@ -159,9 +174,22 @@ def main() -> None:
     p.add_argument("--windows", type=int, default=64, help="held-out windows for the ELBO terms")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=1)
+    p.add_argument(
+        "--picture",
+        default=None,
+        help="a PNG path: held-out frames above their reconstructions, a column per milestone",
+    )
+    p.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="a config override on top of the preset, as `harness run --set` (repeatable)",
+    )
     args = p.parse_args()
     torch.set_num_threads(args.threads)
-    run_cfg = resolve("slac", TASK, args.seed, args.preset)
+    overrides = parse_overrides(args.set)
+    run_cfg = resolve("slac", TASK, args.seed, args.preset, overrides=overrides)
     cfg = run_cfg.agent
     text = str(cfg.pretrain_updates) if args.updates is None else args.updates
     milestones = sorted(int(n) for n in text.split(","))
@@ -187,7 +215,11 @@ def main() -> None:
     agent = SLACAgent(cfg, (1, 3, 64, 64), 1, torch.device("cpu"))
     w = windows(held_out, cfg.sequence_length, args.windows, args.seed)
 
+    pictures = []
+
     def measure(n: int):
+        if args.picture:
+            pictures.append(reconstructions(agent, w))
         return (
             n,
             elbo_terms(agent, w),
@@ -203,8 +235,15 @@ def main() -> None:
         done = target
         points.append(measure(done))
     seconds = time.perf_counter() - began
+    if args.picture:
+        from PIL import Image
+
+        gap = np.full((pictures[0].shape[0], 8, 3), 255, np.uint8)
+        columns = [x for picture in pictures for x in (picture, gap)][:-1]
+        Image.fromarray(np.concatenate(columns, 1)).save(args.picture)
 
     print(f"{done} model-only updates ({args.preset} preset, batch {cfg.model_batch_size}, "
+          f"model_lr {cfg.model_lr:g}, decoder_std {cfg.decoder_std:.4g}, "
           f"{args.threads} thread) in {seconds:.0f} s\n")  # fmt: skip
     print("| held out, after N updates | " + " | ".join(str(p[0]) for p in points) + " |")
     print("|---|" + "---:|" * len(points))
