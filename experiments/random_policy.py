@@ -4,7 +4,9 @@ python experiments/random_policy.py [--task dmc/cartpole-swingup] [--episodes 20
 
 With --out it writes one row per episode (task, episode, return): `harness validate` reads the
 committed results/reference/random-policy/<suite>/<task>.csv as the band a learning curve must
-leave.
+leave. Where the environment reports success (SAPIEN), it also prints the share of episodes
+that succeed at some step and at their last step, as eval.csv's `success_once` and
+`success_at_end` count them.
 """
 
 from __future__ import annotations
@@ -31,21 +33,28 @@ def main() -> None:
     args = p.parse_args()
     env = make_env(args.task, seed=args.seed, render_size=16, frame_stack=1)
     rng = np.random.default_rng(args.seed)
-    returns = []
+    returns, once, at_end = [], [], []
     for k in range(args.episodes):
         env.reset(seed=args.seed * 1000 + k)
-        total, done = 0.0, False
+        total, done, success = 0.0, False, []
         while not done:
             action = rng.uniform(-1.0, 1.0, env.action_space.shape)
-            _, reward, terminated, truncated, _ = env.step(action)
+            _, reward, terminated, truncated, info = env.step(action)
             total += reward
             done = terminated or truncated
+            if "success" in info:
+                success.append(bool(info["success"]))
         returns.append(total)
+        if success:
+            once.append(any(success))
+            at_end.append(success[-1])
     r = np.array(returns)
     print(
         f"{args.task}: uniform random policy, {args.episodes} episodes: "
         f"mean {r.mean():.1f}, std {r.std(ddof=1):.1f}, min {r.min():.1f}, max {r.max():.1f}"
     )
+    if once:
+        print(f"success at some step {np.mean(once):.2f}, at the last step {np.mean(at_end):.2f}")
     if args.out:
         text = io.StringIO()
         writer = csv.writer(text, lineterminator="\n")
