@@ -82,10 +82,7 @@ class DMCEnv(gym.Env):
     ) -> None:
         """`cameras`: the model's camera ids rendered as the views, in order (None: the task
         table's)."""
-        if action_repeat < 1 or spec.episode_frames % action_repeat:
-            raise ValueError(
-                f"action_repeat={action_repeat} must divide the episode's {spec.episode_frames} frames"
-            )
+        spec.check_action_repeat(action_repeat)
         self.spec_ = spec
         self.render_size = render_size
         self.frame_stack = frame_stack

@@ -100,10 +100,7 @@ class SapienEnv(gym.Env):
         frame_stack: int,
         action_repeat: int,
     ) -> None:
-        if action_repeat < 1 or spec.episode_frames % action_repeat:
-            raise ValueError(
-                f"action_repeat={action_repeat} must divide the episode's {spec.episode_frames} frames"
-            )
+        spec.check_action_repeat(action_repeat)
         self.spec_ = spec
         self.render_size = render_size
         self.frame_stack = frame_stack

@@ -20,3 +20,11 @@ class TaskSpec:
     the view setting's cameras (SAPIEN: "u", "h", "d", tasks/sapien.py)."""
     episode_frames: int = 1000
     in_paper: bool = True
+
+    def check_action_repeat(self, action_repeat: int) -> None:
+        """Raises ValueError unless `action_repeat` is a positive divisor of the episode's
+        frames (budgets and evaluations fall on whole episodes)."""
+        if action_repeat < 1 or self.episode_frames % action_repeat:
+            raise ValueError(
+                f"action_repeat={action_repeat} must divide the episode's {self.episode_frames} frames"
+            )
