@@ -4,12 +4,18 @@ Nothing here skips: where SAPIEN cannot render, every test fails, the first one 
 """
 
 import csv
+import functools
 import json
+import signal
+import subprocess
+import sys
+import time
 
 import numpy as np
 import pytest
 import sapien
 import torch
+from conftest import ROOT
 from gymnasium.utils.env_checker import check_env
 
 from harness.config import resolve
@@ -241,3 +247,45 @@ def test_debug_runs_through_the_cli(cli, tmp_path, algos, setting):
         ]
         assert all(0.0 <= float(r["return"]) <= 500.0 for r in rows)
         assert json.loads((run / "status.json").read_text())["state"] == "done"
+
+
+def _cli_run(out, *extra: str) -> list[str]:
+    # DrQ on uh for 200 frames, evaluated every 100: checkpoints at frames 0, 100 and 200.
+    return [sys.executable, "-m", "harness.cli", "run", "--algo", "drq", "--task", task("uh"),
+            "--preset", "debug", "--frames", "200", "--set", "eval_every_frames=100",
+            "--out", str(out), "--threads", "1", "--no-progress", *extra]  # fmt: skip
+
+
+def _wait_for(predicate, proc, timeout: float = 300.0) -> None:
+    deadline = time.monotonic() + timeout
+    while not predicate():
+        assert proc.poll() is None, "the run ended before it could be killed"
+        assert time.monotonic() < deadline, "the run did not get there in time"
+        time.sleep(0.05)
+
+
+def test_kill_9_then_resume_reproduces_the_run(tmp_path):
+    start = functools.partial(
+        subprocess.Popen, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
+    )
+    reference = start(_cli_run(tmp_path / "reference"))
+    assert reference.wait(timeout=600) == 0
+    run = tmp_path / "killed" / "drq" / "sapien" / "basic_manipulation-uh" / "seed_0"
+    # Kill 1: in the first training episode, after the frame-0 checkpoint.
+    proc = start(_cli_run(tmp_path / "killed"))
+    _wait_for(lambda: (run / "checkpoint.pt").exists(), proc)
+    time.sleep(2.0)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    # Kill 2: once the second evaluation is written.
+    proc = start(_cli_run(tmp_path / "killed"))
+    _wait_for(lambda: (run / "eval.csv").exists() and len(eval_rows(run)) >= 2, proc)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    assert json.loads((run / "status.json").read_text())["state"] == "running"
+    # Resumed, every evaluation appears once, with the uninterrupted run's returns and success.
+    assert start(_cli_run(tmp_path / "killed")).wait(timeout=600) == 0
+    ref = tmp_path / "reference" / "drq" / "sapien" / "basic_manipulation-uh" / "seed_0"
+    assert [r["frame"] for r in eval_rows(run)] == ["0", "100", "200"]
+    assert eval_rows(run) == eval_rows(ref)
+    assert json.loads((run / "status.json").read_text())["state"] == "done"
