@@ -103,3 +103,38 @@ def test_a_copy_of_a_finished_runs_curves_reads_as_done(tmp_path):
     record = RunFolder(done).record()
     assert (record.state, record.frames_done, record.last_return) == ("done", 20_000, 3.0)
     assert RunFolder(short).record().state == "stopped"
+
+
+def test_validate_prints_success_rates_where_the_task_reports_success(tmp_path, refs, capsys):
+    sapien = "sapien/basic_manipulation-uh"
+    write_band(refs, [20.0, 30.0, 10.0], task=sapien)
+    runs = tmp_path / "mine"
+    # (success_once, success_at_end) of 2 episodes at frames 0 and 10k, per seed.
+    flags = {0: [[(0, 0), (0, 0)], [(1, 1), (1, 0)]], 1: [[(0, 0), (1, 0)], [(1, 1), (0, 0)]]}
+    for seed in (0, 1):
+        run = write_run(runs, "drq", sapien, seed, {0: [10, 12], 10_000: [300, 200]},
+                        return_range=(0, 500))  # fmt: skip
+        lines = ["frame,episode,return,length,success_once,success_at_end"] + [
+            f"{frame},{k},{r},100,{once},{end}"
+            for frame, returns in ((0, (10, 12)), (10_000, (300, 200)))
+            for k, (r, (once, end)) in enumerate(zip(returns, flags[seed][frame // 10_000]))
+        ]
+        (run / "eval.csv").write_text("\n".join(lines) + "\n")
+    # A DMC run's empty success columns print no success table.
+    dmc = write_run(runs, "drq", TASK, 0, curves([10, 200]))
+    text = (dmc / "eval.csv").read_text().splitlines()
+    rows = [text[0] + ",success_once,success_at_end"] + [line + ",," for line in text[1:]]
+    (dmc / "eval.csv").write_text("\n".join(rows) + "\n")
+    assert main(["validate", str(runs), "--reference", str(refs)]) == 0
+    out = capsys.readouterr().out
+    head = "success, share of the seeds' evaluation episodes (at the last step / at some step):"
+    assert out.count(head) == 1
+    table = out.split(head)[1].splitlines()[1:4]
+    # At 0 no episode of either seed succeeds but seed 1's second at some step (1 of 4); at 10k,
+    # 2 of 4 succeed at their last step and 3 of 4 at some step.
+    assert [line.split() for line in table] == [
+        ["frames", "DrQ"],
+        ["0", "0.00", "/", "0.25"],
+        ["10k", "0.50", "/", "0.75"],
+    ]
+    assert out.index(head) > out.index(sapien)

@@ -70,6 +70,9 @@ class Evaluation:
 
     frame: int
     returns: np.ndarray
+    success: np.ndarray | None = None
+    """(K, 2) booleans: each episode's `success_once` and `success_at_end`; None where the task
+    reports no success (DMC's rows leave both columns empty)."""
 
     @property
     def mean(self) -> float:
@@ -389,6 +392,7 @@ def _load_evaluations(
         )
         return ()
     rows: dict[int, dict[int, float]] = {}
+    successes: dict[int, dict[int, tuple[bool, bool] | None]] = {}
     duplicates = 0
     malformed = []
     needed = max(columns["frame"], columns["episode"], columns["return"])
@@ -400,6 +404,7 @@ def _load_evaluations(
         frame, episode, value = parsed
         duplicates += episode in rows.setdefault(frame, {})
         rows[frame][episode] = value
+        successes.setdefault(frame, {})[episode] = _parse_success(fields, columns)
     if malformed:
         lineno, fields = malformed[0]
         problems.append(
@@ -421,7 +426,11 @@ def _load_evaluations(
         if len(returns) < expected:
             partial[frame] = len(returns)
             continue
-        evaluations.append(Evaluation(frame, np.array(list(returns.values()), dtype=float)))
+        flags = list(successes[frame].values())
+        success = None if None in flags else np.array(flags, dtype=bool).reshape(-1, 2)
+        evaluations.append(
+            Evaluation(frame, np.array(list(returns.values()), dtype=float), success)
+        )
     if partial:
         detail = ", ".join(f"frame {f}: {k}" for f, k in partial.items())
         problems.append(
@@ -449,6 +458,18 @@ def _parse_row(
     if not (frame_value.is_integer() and frame_value >= 0 and math.isfinite(value)):
         return None
     return int(frame_value), episode, value
+
+
+def _parse_success(fields: list[str], columns: dict[str, int]) -> tuple[bool, bool] | None:
+    """A row's (success_once, success_at_end), or None where either is absent or not 0/1."""
+    flags = []
+    for name in ("success_once", "success_at_end"):
+        i = columns.get(name)
+        text = fields[i].strip() if i is not None and i < len(fields) else ""
+        if text not in ("0", "1"):
+            return None
+        flags.append(text == "1")
+    return flags[0], flags[1]
 
 
 def _check_returns(

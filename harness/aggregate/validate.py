@@ -5,6 +5,9 @@ Every number comes from run folders and committed files alone (harness.aggregate
 - **A returns table** per task: each evaluation frame of DIR's runs, each algorithm's seed mean
   ± std, beside the same algorithm's reference runs and DrQ's (`--against`, by default the
   committed validation study) at the same frames.
+- **A success table** per task that reports success (SAPIEN's eval.csv rows carry
+  `success_once` and `success_at_end`): the share of the seeds' evaluation episodes that
+  succeed at their last step and at some step, at each frame.
 - **Against the random policy.** Its episode returns on the task give the band in which a
   K-episode evaluation of a policy no better than random falls 95% of the time: mean ± 1.96
   sd / sqrt(K), K being the run's `eval_episodes`. A seed is *above* the band when both of its
@@ -108,6 +111,26 @@ def returns_table(columns: list[tuple[str, list[Run]]], frames: list[int]) -> li
     return ["  ".join(cell.rjust(w) for cell, w in zip(row, widths)) for row in rows]
 
 
+def _success_cell(runs: list[Run], frame: int) -> str:
+    flags = [
+        e.success for r in runs for e in r.evaluations if e.frame == frame and e.success is not None
+    ]
+    if not flags:
+        return "–"
+    pooled = np.concatenate(flags)
+    return f"{pooled[:, 1].mean():.2f} / {pooled[:, 0].mean():.2f}"
+
+
+def success_table(columns: list[tuple[str, list[Run]]], frames: list[int]) -> list[str]:
+    """Rows of the share of the seeds' evaluation episodes that succeed, at their last step and
+    at some step, per column at each frame (tasks that report success: SAPIEN)."""
+    rows = [["frames", *(name for name, _ in columns)]]
+    for frame in frames:
+        rows.append([frame_label(frame), *(_success_cell(runs, frame) for _, runs in columns)])
+    widths = [max(len(row[i]) for row in rows) for i in range(len(rows[0]))]
+    return ["  ".join(cell.rjust(w) for cell, w in zip(row, widths)) for row in rows]
+
+
 def _seed_count(runs: list[Run]) -> str:
     return f"{len(runs)} seed" + ("s" if len(runs) != 1 else "")
 
@@ -169,6 +192,11 @@ def validate(root: Path, reference_root: Path, against: Path) -> tuple[list[str]
         lines += ["", f"{task}: {band.line()}; its {k}-episode band is {low:.0f}-{high:.0f}"]
         lines.append("evaluation return, mean ± std over seeds (ref: the reference runs):")
         lines += ["  " + row for row in returns_table(columns, frames)]
+        if any(e.success is not None for r in on_task for e in r.evaluations):
+            lines.append(
+                "success, share of the seeds' evaluation episodes (at the last step / at some step):"
+            )
+            lines += ["  " + row for row in success_table(columns, frames)]
         for algo in algos:
             group = sorted((r for r in on_task if r.algo == algo), key=lambda r: r.seed)
             verdicts = [seed_verdict(r, band) for r in group]
