@@ -4,12 +4,14 @@ Nothing here skips: where SAPIEN cannot render, every test fails, the first one 
 """
 
 import csv
+import importlib.util
 import json
 
 import numpy as np
 import pytest
 import sapien
 import torch
+from conftest import ROOT
 from gymnasium.utils.env_checker import check_env
 
 from harness.config import resolve
@@ -153,6 +155,22 @@ def test_a_solved_state_is_a_success_worth_5():
     env.reset(seed=3)
     _, reward, *_, info = env.step(np.zeros(8, dtype=np.float32))
     assert info["success"] is False and reward < 5.0
+
+
+def test_the_scripted_policy_solves_the_task():
+    # experiments/ is scripts, not a package: load the ceiling's script by its path.
+    path = ROOT / "experiments" / "scripted_policy.py"
+    spec = importlib.util.spec_from_file_location("scripted_policy", path)
+    scripted = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(scripted)
+    env = make("uh", size=16, stack=1)
+    for seed in (0, 1):
+        total, success = scripted.episode(env, seed)
+        # Solved by the last step and held there (the random floor's mean is 20.8, the
+        # script's lowest of seeds 0-19 372.6: docs/sapien.md).
+        assert len(success) == 100 and success[-1], (seed, success)
+        assert total > 300.0, (seed, total)
+    env.close()
 
 
 @pytest.mark.parametrize("seed", GOAL_SEEDS)
