@@ -12,8 +12,6 @@ that succeed at some step and at their last step, as eval.csv's `success_once` a
 from __future__ import annotations
 
 import argparse
-import csv
-import io
 import os
 from pathlib import Path
 
@@ -21,6 +19,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 
 import numpy as np  # noqa: E402
 
+from harness.aggregate.references import write_returns  # noqa: E402
 from tasks import make_env  # noqa: E402
 
 
@@ -56,14 +55,7 @@ def main() -> None:
     if once:
         print(f"success at some step {np.mean(once):.2f}, at the last step {np.mean(at_end):.2f}")
     if args.out:
-        text = io.StringIO()
-        writer = csv.writer(text, lineterminator="\n")
-        writer.writerow(("task", "episode", "return"))
-        writer.writerows((args.task, k, repr(float(v))) for k, v in enumerate(returns))
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        temp = args.out.with_name(args.out.name + ".tmp")
-        temp.write_text(text.getvalue())
-        temp.replace(args.out)
+        write_returns(args.out, args.task, returns)
         print(f"wrote {args.out}")
 
 

@@ -16,13 +16,12 @@ row per episode (task, episode, return), the returns' statistics and the success
 from __future__ import annotations
 
 import argparse
-import csv
-import io
 from pathlib import Path
 
 import numpy as np
 import sapien
 
+from harness.aggregate.references import write_returns
 from tasks import make_env
 
 ABOVE = 0.05
@@ -142,14 +141,7 @@ def main() -> None:
     )
     print(f"success at some step {np.mean(once):.2f}, at the last step {np.mean(at_end):.2f}")
     if args.out:
-        text = io.StringIO()
-        writer = csv.writer(text, lineterminator="\n")
-        writer.writerow(("task", "episode", "return"))
-        writer.writerows((args.task, k, repr(float(v))) for k, v in enumerate(returns))
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        temp = args.out.with_name(args.out.name + ".tmp")
-        temp.write_text(text.getvalue())
-        temp.replace(args.out)
+        write_returns(args.out, args.task, returns)
         print(f"wrote {args.out}")
 
 

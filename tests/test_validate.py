@@ -9,7 +9,7 @@ import math
 import numpy as np
 import pytest
 
-from harness.aggregate.references import Band, load_band
+from harness.aggregate.references import Band, load_band, write_returns
 from harness.cli import main
 from harness.errors import UserError
 from harness.store import RunFolder
@@ -108,6 +108,7 @@ def test_a_copy_of_a_finished_runs_curves_reads_as_done(tmp_path):
 def test_validate_prints_success_rates_where_the_task_reports_success(tmp_path, refs, capsys):
     sapien = "sapien/basic_manipulation-uh"
     write_band(refs, [20.0, 30.0, 10.0], task=sapien)
+    write_returns(refs / "scripted-policy" / f"{sapien}.csv", sapien, [400.0, 420.0])
     runs = tmp_path / "mine"
     # (success_once, success_at_end) of 2 episodes at frames 0 and 10k, per seed.
     flags = {0: [[(0, 0), (0, 0)], [(1, 1), (1, 0)]], 1: [[(0, 0), (1, 0)], [(1, 1), (0, 0)]]}
@@ -138,3 +139,5 @@ def test_validate_prints_success_rates_where_the_task_reports_success(tmp_path, 
         ["10k", "0.50", "/", "0.75"],
     ]
     assert out.index(head) > out.index(sapien)
+    ceiling = "the scripted policy (it reads the true state: the ceiling) scores 410.0 ± 14.1"
+    assert out.count(ceiling) == 1 and out.index(ceiling) > out.index(sapien)

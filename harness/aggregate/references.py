@@ -1,7 +1,9 @@
 """The committed references a user's runs are read against (results/reference/).
 
 - `random-policy/<suite>/<task>.csv`: the uniform random policy's episode returns on a task,
-  written by `python experiments/random_policy.py --task T --out PATH`.
+  written by `python experiments/random_policy.py --task T --out PATH` (the floor).
+- `scripted-policy/<suite>/<task>.csv`: a scripted policy's, which reads the true state and
+  solves the task, written by `python experiments/scripted_policy.py` (the ceiling; SAPIEN).
 - `validation/` and `demo/`: the run folders (config.json, eval.csv, train.csv) of the
   validation study and the demo as measured for the docs; `harness validate` and
   `harness plot --reference` draw them beside a user's runs.
@@ -10,6 +12,7 @@
 from __future__ import annotations
 
 import csv
+import io
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -50,9 +53,34 @@ def band_file(root: Path, task: str) -> Path:
     return root / "random-policy" / f"{task}.csv"
 
 
+def ceiling_file(root: Path, task: str) -> Path:
+    return root / "scripted-policy" / f"{task}.csv"
+
+
+def write_returns(path: Path, task: str, returns) -> None:
+    """One CSV row (task, episode, return) per episode, as `load_band` reads them; written
+    whole to a temporary file first, so an interrupted write leaves the old file."""
+    text = io.StringIO()
+    writer = csv.writer(text, lineterminator="\n")
+    writer.writerow(("task", "episode", "return"))
+    writer.writerows((task, k, repr(float(v))) for k, v in enumerate(returns))
+    path.parent.mkdir(parents=True, exist_ok=True)
+    temp = path.with_name(path.name + ".tmp")
+    temp.write_text(text.getvalue())
+    temp.replace(path)
+
+
 def load_band(root: Path, task: str, required: bool = True) -> Band | None:
     """The random policy's band on `task`; None when there is no file and not `required`."""
-    path = band_file(root, task)
+    return _load_returns(band_file(root, task), task, required, "random_policy.py")
+
+
+def load_ceiling(root: Path, task: str) -> Band | None:
+    """The scripted policy's returns on `task` (their mean and spread), or None without a file."""
+    return _load_returns(ceiling_file(root, task), task, False, "scripted_policy.py")
+
+
+def _load_returns(path: Path, task: str, required: bool, script: str) -> Band | None:
     try:
         with open(path, newline="") as f:
             returns = [float(row["return"]) for row in csv.DictReader(f)]
@@ -61,7 +89,7 @@ def load_band(root: Path, task: str, required: bool = True) -> Band | None:
             return None
         raise UserError(
             f"no random-policy returns for {task} at '{path}'; write them with "
-            f"python experiments/random_policy.py --task {task} --out {path}"
+            f"python experiments/{script} --task {task} --out {path}"
         ) from None
     except OSError as err:
         raise UserError(f"cannot read '{path}': {err.strerror or err}") from None

@@ -8,6 +8,8 @@ Every number comes from run folders and committed files alone (harness.aggregate
 - **A success table** per task that reports success (SAPIEN's eval.csv rows carry
   `success_once` and `success_at_end`): the share of the seeds' evaluation episodes that
   succeed at their last step and at some step, at each frame.
+- **The ceiling**, where a scripted policy's returns are committed (SAPIEN): their mean and
+  spread, beside the band.
 - **Against the random policy.** Its episode returns on the task give the band in which a
   K-episode evaluation of a policy no better than random falls 95% of the time: mean ± 1.96
   sd / sqrt(K), K being the run's `eval_episodes`. A seed is *above* the band when both of its
@@ -26,7 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
-from harness.aggregate.references import Band, load_band
+from harness.aggregate.references import Band, load_band, load_ceiling
 from harness.aggregate.results import (
     Run,
     algo_name,
@@ -190,6 +192,11 @@ def validate(root: Path, reference_root: Path, against: Path) -> tuple[list[str]
         low, high = band.edges(k)
         frames = sorted({e.frame for r in on_task for e in r.evaluations})
         lines += ["", f"{task}: {band.line()}; its {k}-episode band is {low:.0f}-{high:.0f}"]
+        if ceiling := load_ceiling(reference_root, task):
+            lines.append(
+                f"the scripted policy (it reads the true state: the ceiling) scores "
+                f"{ceiling.mean:.1f} ± {ceiling.std:.1f} per episode ({ceiling.episodes} episodes)"
+            )
         lines.append("evaluation return, mean ± std over seeds (ref: the reference runs):")
         lines += ["  " + row for row in returns_table(columns, frames)]
         if any(e.success is not None for r in on_task for e in r.evaluations):
