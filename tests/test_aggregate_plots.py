@@ -149,8 +149,14 @@ def test_figure4_draws_reference_runs_dashed_and_the_random_band(tmp_path):
         write_run(ref, "drq", "dmc/cheetah-run", seed, long)
     write_run(ref, "rad", "dmc/cheetah-run", 0, evaluations(10.0, 0))  # not among mine: not drawn
     band = Band("dmc/cheetah-run", 120.0, 30.0, 20)
+    ceiling = Band("dmc/cheetah-run", 800.0, 20.0, 20)
     fig, _ = figure4(
-        load_results(mine).plain, 0, 50, load_results(ref).plain, {"dmc/cheetah-run": band}
+        load_results(mine).plain,
+        0,
+        50,
+        load_results(ref).plain,
+        {"dmc/cheetah-run": band},
+        {"dmc/cheetah-run": ceiling},
     )
     (ax,) = fig.axes
     lines = lines_by_label(ax)
@@ -168,3 +174,5 @@ def test_figure4_draws_reference_runs_dashed_and_the_random_band(tmp_path):
     assert "random policy (2-episode 95% band)" in [
         t.get_text() for t in fig.legends[0].get_texts()
     ]
+    top = lines["scripted policy (true state)"]
+    assert top.get_linestyle() == "-." and list(top.get_ydata()) == [800.0, 800.0]

@@ -21,7 +21,7 @@ from harness.aggregate.compare import render_csv as compare_csv
 from harness.aggregate.compare import render_markdown as compare_markdown
 from harness.aggregate.compare import render_text as compare_text
 from harness.aggregate.output import write_text
-from harness.aggregate.references import REFERENCE_ROOT, bands_for
+from harness.aggregate.references import REFERENCE_ROOT, bands_for, ceilings_for
 from harness.aggregate.results import (
     FrameChoice,
     Problem,
@@ -167,13 +167,17 @@ def run_plot(args: argparse.Namespace) -> int:
         if not args.reference.is_dir():
             raise UserError(f"--reference '{args.reference}' is not a folder of reference runs")
         references = [r for r in load_results(args.reference).plain if r.variant == ""]
-    bands = bands_for({r.task for r in results.usable}, args.random_policy)
+    tasks = {r.task for r in results.usable}
+    bands = bands_for(tasks, args.random_policy)
+    ceilings = ceilings_for(tasks, args.random_policy)
     figures = FIGURES if args.figure == "all" else (args.figure,)
     problems: list[Problem] = list(results.problems)
     written = []
     for figure in figures:
         try:
-            fig, found = make_figure(results.usable, figure, args.seed, reps, references, bands)
+            fig, found = make_figure(
+                results.usable, figure, args.seed, reps, references, bands, ceilings
+            )
         except UserError as err:
             if args.figure != "all":
                 raise
@@ -313,7 +317,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         type=Path,
         default=REFERENCE_ROOT,
         help="figure 4: draw the random policy's band of each task that has "
-        f"random-policy/<suite>/<task>.csv here (default {REFERENCE_ROOT})",
+        "random-policy/<suite>/<task>.csv here, and the scripted policy's mean where "
+        f"scripted-policy/<suite>/<task>.csv is (default {REFERENCE_ROOT})",
     )
     _bootstrap(plot)
     plot.set_defaults(func=_into_out(run_plot))

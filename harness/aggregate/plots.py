@@ -206,12 +206,14 @@ def figure4(
     reps: int,
     references: list[Run] | None = None,
     bands: dict[str, Band] | None = None,
+    ceilings: dict[str, Band] | None = None,
 ) -> tuple[Figure, list[Problem]]:
     """Figure 4: one panel per task, one curve per algorithm (plain runs only).
 
     `references`: runs drawn dashed in their algorithm's colour beside the runs (up to the
-    runs' last frame); `bands`: the random policy's band per task, drawn in grey."""
-    references, bands = references or [], bands or {}
+    runs' last frame); `bands`: the random policy's band per task, drawn in grey; `ceilings`:
+    the scripted policy's mean return per task, a dash-dotted grey line."""
+    references, bands, ceilings = references or [], bands or {}, ceilings or {}
     if not runs:
         raise UserError("figure 4 needs runs without a variant label; none found")
     rng = np.random.default_rng(seed)
@@ -227,6 +229,14 @@ def figure4(
         on_task = [r for r in runs if r.task == task]
         if task in bands:
             _draw_band(ax, bands[task], on_task)
+        if task in ceilings:
+            ax.axhline(
+                ceilings[task].mean,
+                color="0.3",
+                linewidth=1.0,
+                linestyle="-.",
+                label="scripted policy (true state)",
+            )
         last = max(r.frames_reached for r in on_task)
         for algo in algos:
             group = [r for r in on_task if r.algo == algo]
@@ -356,9 +366,11 @@ def make_figure(
     reps: int,
     references: list[Run] | None = None,
     bands: dict[str, Band] | None = None,
+    ceilings: dict[str, Band] | None = None,
 ) -> tuple[Figure, list[Problem]]:
-    """Draw `figure` ('4' from plain runs, with `references` and random `bands` if given; an
-    ablation from all usable runs)."""
+    """Draw `figure` ('4' from plain runs, with `references`, random `bands` and scripted
+    `ceilings` if given; an ablation from all usable runs)."""
     if figure == "4":
-        return figure4([r for r in runs if r.variant == ""], seed, reps, references, bands)
+        plain = [r for r in runs if r.variant == ""]
+        return figure4(plain, seed, reps, references, bands, ceilings)
     return ablation_figure(runs, figure, seed, reps)

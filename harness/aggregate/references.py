@@ -105,3 +105,9 @@ def bands_for(tasks, root: Path = REFERENCE_ROOT) -> dict[str, Band]:
     """The random policy's band of each of `tasks` that has one under `root`."""
     found = {task: load_band(root, task, required=False) for task in tasks}
     return {task: band for task, band in found.items() if band is not None}
+
+
+def ceilings_for(tasks, root: Path = REFERENCE_ROOT) -> dict[str, Band]:
+    """The scripted policy's returns on each of `tasks` that has them under `root`."""
+    found = {task: load_ceiling(root, task) for task in tasks}
+    return {task: ceiling for task, ceiling in found.items() if ceiling is not None}

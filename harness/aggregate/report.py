@@ -15,7 +15,7 @@ from matplotlib.figure import Figure
 from harness.aggregate.compare import Comparison, PaperEntry, compare, split_rows
 from harness.aggregate.output import figure_bytes
 from harness.aggregate.plots import ABLATIONS, make_figure
-from harness.aggregate.references import bands_for
+from harness.aggregate.references import bands_for, ceilings_for
 from harness.aggregate.results import (
     FrameChoice,
     Problem,
@@ -146,8 +146,9 @@ def _figure_html(
     """`figure` as an embedded image, or the sentence saying why it is not drawn."""
     title = "Figure 4" if figure == "4" else f"Figure {figure}: {ABLATIONS[figure].title}"
     try:
-        bands = bands_for({r.task for r in results.usable})
-        fig, found = make_figure(results.usable, figure, seed, reps, bands=bands)
+        tasks = {r.task for r in results.usable}
+        bands, ceilings = bands_for(tasks), ceilings_for(tasks)
+        fig, found = make_figure(results.usable, figure, seed, reps, bands=bands, ceilings=ceilings)
     except UserError as err:
         return f"<p>{_esc(title)} not drawn: {_esc(err)}</p>"
     problems += found
