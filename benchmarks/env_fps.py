@@ -3,7 +3,8 @@
 Raw, for DMC = `physics` stepping `action_repeat` times and one `physics.render` per agent step
 (the least any pixel wrapper must do); for SAPIEN = ManiSkill's own `step` of the scene, which
 renders every camera of the setting. Harness = `tasks.make_env(...).step`, which adds action
-scaling, reward summing and the per-camera frame stack.
+scaling, reward summing and the per-camera frame stack. For SAPIEN tasks a second table splits
+a step's cost between the physics and the cameras (`sapien_split`).
 
     python benchmarks/env_fps.py [--task dmc/cartpole-swingup] [--size 64,84] [--steps 300]
 """
@@ -22,7 +23,7 @@ from dm_control import suite  # noqa: E402
 from tasks import TASKS, make_env  # noqa: E402
 
 
-def raw_sapien_fps(task_id: str, size: int, steps: int) -> float:
+def _maniskill(task_id: str, size: int):
     from tasks.sapien import CONTROL_MODE, BasicManipulationEnv, render_backend
 
     env = BasicManipulationEnv(
@@ -34,6 +35,11 @@ def raw_sapien_fps(task_id: str, size: int, steps: int) -> float:
         render_backend=render_backend(),
     )
     env.reset(seed=0)
+    return env
+
+
+def raw_sapien_fps(task_id: str, size: int, steps: int) -> float:
+    env = _maniskill(task_id, size)
     rng = np.random.default_rng(0)
     start = time.perf_counter()
     for _ in range(steps):
@@ -41,6 +47,25 @@ def raw_sapien_fps(task_id: str, size: int, steps: int) -> float:
     fps = steps / (time.perf_counter() - start)
     env.close()
     return fps
+
+
+def sapien_split(task_id: str, size: int, steps: int) -> tuple[float, float]:
+    """Milliseconds per control step of the physics alone (the controller and 5 PhysX steps,
+    ManiSkill's `_step_action`) and of the observation alone (`get_obs`: the scene's render
+    update, every camera's capture and the images' copy back)."""
+    env = _maniskill(task_id, size)
+    rng = np.random.default_rng(0)
+    actions = rng.uniform(-1, 1, (steps, *env.single_action_space.shape)).astype(np.float32)
+    start = time.perf_counter()
+    for action in actions:
+        env._step_action(action)
+    physics = (time.perf_counter() - start) / steps
+    start = time.perf_counter()
+    for _ in range(steps):
+        env.get_obs()
+    render = (time.perf_counter() - start) / steps
+    env.close()
+    return 1e3 * physics, 1e3 * render
 
 
 def raw_fps(task_id: str, size: int, steps: int) -> float:
@@ -89,6 +114,7 @@ def main() -> None:
         "| harness / raw |"
     )
     print("|---|---|---|---|---|---|")
+    split = []
     for task in args.task.split(","):
         for size in map(int, args.size.split(",")):
             # SAPIEN sets its renderer up (about 20 s on lavapipe) when a process makes its
@@ -97,12 +123,18 @@ def main() -> None:
             raw_fps(task, size, 20)  # warm the renderer
             raw = raw_fps(task, size, args.steps)
             ours = harness_fps(task, size, args.steps)
+            if TASKS[task].suite == "sapien":
+                split.append((task, size, *sapien_split(task, size, args.steps)))
             held.close()
             repeat = TASKS[task].action_repeat
             print(
                 f"| {task} | {repeat} | {size} | {raw:.1f} | {ours:.1f} | {ours / raw:.2f} |",
                 flush=True,
             )
+    if split:
+        print("\n| task | render px | physics ms/step | cameras ms/step |\n|---|---|---|---|")
+        for task, size, physics, render in split:
+            print(f"| {task} | {size} | {physics:.1f} | {render:.1f} |")
 
 
 if __name__ == "__main__":
