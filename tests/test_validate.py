@@ -141,3 +141,8 @@ def test_validate_prints_success_rates_where_the_task_reports_success(tmp_path, 
     assert out.index(head) > out.index(sapien)
     ceiling = "the scripted policy (it reads the true state: the ceiling) scores 410.0 ± 14.1"
     assert out.count(ceiling) == 1 and out.index(ceiling) > out.index(sapien)
+    # At the last evaluation (10k): the seed mean, 250, against the ceiling's 410.
+    assert "seed mean over the scripted policy's: 0.61 at 10k" in out
+    assert "success at 10k: 0.50 of the episodes at their last step, 0.75 at some step" in out
+    assert out.count("success at ") == 1  # not for the DMC task
+    assert "has not learnt" not in out

@@ -133,6 +133,38 @@ def success_table(columns: list[tuple[str, list[Run]]], frames: list[int]) -> li
     return ["  ".join(cell.rjust(w) for cell, w in zip(row, widths)) for row in rows]
 
 
+def _against_ceiling(runs: list[Run], frame: int, ceiling: Band | None) -> list[str]:
+    """At the last evaluation: the seed mean as a share of the scripted policy's mean, and the
+    share of episodes that succeed, where the task has a ceiling or reports success."""
+    out = []
+    scores = _scores(runs, frame)
+    if ceiling and scores:
+        out.append(
+            f"seed mean over the scripted policy's: {np.mean(scores) / ceiling.mean:.2f} "
+            f"at {frame_label(frame)}"
+        )
+    success = _success_cell(runs, frame)
+    if success != "–":
+        end, once = success.split(" / ")
+        out.append(
+            f"success at {frame_label(frame)}: {end} of the episodes at their last step, "
+            f"{once} at some step"
+        )
+    return out
+
+
+def _verdict(learns: bool, runs: list[Run], frame: int) -> str:
+    if not learns:
+        return "does not clear the random band at its last two evaluations on every seed"
+    if _success_cell(runs, frame) == "0.00 / 0.00":
+        # Above the random policy on the dense reward, which pays for reaching alone.
+        return (
+            "leaves the random band (every seed above it at its last two evaluations) but has "
+            f"not learnt the task: no episode of its evaluation at {frame_label(frame)} succeeds"
+        )
+    return "learns the task: every seed above the random band at its last two evaluations"
+
+
 def _seed_count(runs: list[Run]) -> str:
     return f"{len(runs)} seed" + ("s" if len(runs) != 1 else "")
 
@@ -192,7 +224,8 @@ def validate(root: Path, reference_root: Path, against: Path) -> tuple[list[str]
         low, high = band.edges(k)
         frames = sorted({e.frame for r in on_task for e in r.evaluations})
         lines += ["", f"{task}: {band.line()}; its {k}-episode band is {low:.0f}-{high:.0f}"]
-        if ceiling := load_ceiling(reference_root, task):
+        ceiling = load_ceiling(reference_root, task)
+        if ceiling:
             lines.append(
                 f"the scripted policy (it reads the true state: the ceiling) scores "
                 f"{ceiling.mean:.1f} ± {ceiling.std:.1f} per episode ({ceiling.episodes} episodes)"
@@ -213,12 +246,6 @@ def validate(root: Path, reference_root: Path, against: Path) -> tuple[list[str]
             lines.append(f"{algo_name(algo)} ({_seed_count(group)}):")
             lines += ["  " + v.line() for v in verdicts]
             lines.append("  " + _against_drq(group, last, drq))
-            lines.append(
-                f"  verdict: {algo_name(algo)} "
-                + (
-                    "learns the task: every seed above the random band at its last two evaluations"
-                    if learns
-                    else "does not clear the random band at its last two evaluations on every seed"
-                )
-            )
+            lines += ["  " + line for line in _against_ceiling(group, last[-1], ceiling)]
+            lines.append(f"  verdict: {algo_name(algo)} " + _verdict(learns, group, last[-1]))
     return lines, every_learns
