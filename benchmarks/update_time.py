@@ -89,6 +89,8 @@ def main() -> None:
     p.add_argument("--task", default="dmc/cartpole-swingup")
     p.add_argument("--device", default="cpu", choices=("cpu", "cuda"))
     args = p.parse_args()
+    if args.device == "cuda" and not torch.cuda.is_available():
+        p.error("--device cuda: torch finds no CUDA device here (use --device cpu)")
     print(
         f"# {platform.processor() or platform.machine()}, torch {torch.__version__}, "
         f"{torch.get_num_threads()} threads available"

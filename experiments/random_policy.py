@@ -1,12 +1,15 @@
 """Evaluation return of the uniform random policy, the floor the learning evidence is read against.
 
 python experiments/random_policy.py [--task dmc/cartpole-swingup] [--episodes 20] [--out CSV]
+    [--zero]
 
 With --out it writes one row per episode (task, episode, return): `harness validate` reads the
 committed results/reference/random-policy/<suite>/<task>.csv as the band a learning curve must
 leave. Where the environment reports success (SAPIEN), it also prints the share of episodes
 that succeed at some step and at their last step, as eval.csv's `success_once` and
-`success_at_end` count them.
+`success_at_end` count them. `--zero` plays the action 0 instead: on SAPIEN the arm holds
+still where it starts, a policy that does nothing (and scores above the random one, which
+flails the arm away from the cube).
 """
 
 from __future__ import annotations
@@ -29,6 +32,11 @@ def main() -> None:
     p.add_argument("--episodes", type=int, default=20)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", type=Path, help="CSV of the episode returns (task, episode, return)")
+    p.add_argument(
+        "--zero",
+        action="store_true",
+        help="act with the action 0 instead (on SAPIEN: hold every joint where it is)",
+    )
     args = p.parse_args()
     env = make_env(args.task, seed=args.seed, render_size=16, frame_stack=1)
     rng = np.random.default_rng(args.seed)
@@ -38,6 +46,8 @@ def main() -> None:
         total, done, success = 0.0, False, []
         while not done:
             action = rng.uniform(-1.0, 1.0, env.action_space.shape)
+            if args.zero:
+                action = np.zeros_like(action)
             _, reward, terminated, truncated, info = env.step(action)
             total += reward
             done = terminated or truncated
@@ -49,7 +59,8 @@ def main() -> None:
             at_end.append(success[-1])
     r = np.array(returns)
     print(
-        f"{args.task}: uniform random policy, {args.episodes} episodes: "
+        f"{args.task}: {'zero-action' if args.zero else 'uniform random'} policy, "
+        f"{args.episodes} episodes: "
         f"mean {r.mean():.1f}, std {r.std(ddof=1):.1f}, min {r.min():.1f}, max {r.max():.1f}"
     )
     if once:
