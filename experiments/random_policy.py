@@ -57,17 +57,24 @@ def main() -> None:
         if success:
             once.append(any(success))
             at_end.append(success[-1])
+    name = "zero-action" if args.zero else "uniform random"
+    report(args.task, name, returns, once, at_end, args.out)
+
+
+def report(task: str, name: str, returns, once, at_end, out: Path | None) -> None:
+    """Prints the returns' statistics and, where the task reports success (`once` and `at_end`
+    not empty), the success rates; with `out`, writes the returns as `harness validate` reads
+    them."""
     r = np.array(returns)
     print(
-        f"{args.task}: {'zero-action' if args.zero else 'uniform random'} policy, "
-        f"{args.episodes} episodes: "
+        f"{task}: {name} policy, {len(r)} episodes: "
         f"mean {r.mean():.1f}, std {r.std(ddof=1):.1f}, min {r.min():.1f}, max {r.max():.1f}"
     )
     if once:
         print(f"success at some step {np.mean(once):.2f}, at the last step {np.mean(at_end):.2f}")
-    if args.out:
-        write_returns(args.out, args.task, returns)
-        print(f"wrote {args.out}")
+    if out:
+        write_returns(out, task, returns)
+        print(f"wrote {out}")
 
 
 if __name__ == "__main__":

@@ -20,8 +20,8 @@ from pathlib import Path
 
 import numpy as np
 import sapien
+from random_policy import report  # experiments/ is this script's folder
 
-from harness.aggregate.references import write_returns
 from tasks import make_env
 
 ABOVE = 0.05
@@ -134,15 +134,7 @@ def main() -> None:
         returns.append(total)
         once.append(any(success))
         at_end.append(success[-1])
-    r = np.array(returns)
-    print(
-        f"{args.task}: scripted policy, {args.episodes} episodes: "
-        f"mean {r.mean():.1f}, std {r.std(ddof=1):.1f}, min {r.min():.1f}, max {r.max():.1f}"
-    )
-    print(f"success at some step {np.mean(once):.2f}, at the last step {np.mean(at_end):.2f}")
-    if args.out:
-        write_returns(args.out, args.task, returns)
-        print(f"wrote {args.out}")
+    report(args.task, "scripted", returns, once, at_end, args.out)
 
 
 if __name__ == "__main__":

@@ -162,8 +162,10 @@ def test_a_solved_state_is_a_success_worth_5():
     assert info["success"] is False and reward < 5.0
 
 
-def test_the_scripted_policy_solves_the_task():
-    # experiments/ is scripts, not a package: load the ceiling's script by its path.
+def test_the_scripted_policy_solves_the_task(monkeypatch):
+    # experiments/ is scripts, not a package: load the ceiling's script by its path (it imports
+    # random_policy.py beside it).
+    monkeypatch.syspath_prepend(str(ROOT / "experiments"))
     path = ROOT / "experiments" / "scripted_policy.py"
     spec = importlib.util.spec_from_file_location("scripted_policy", path)
     scripted = importlib.util.module_from_spec(spec)
