@@ -15,6 +15,7 @@ from __future__ import annotations
 import argparse
 import platform
 import time
+from functools import cache
 
 import numpy as np
 import torch
@@ -26,8 +27,10 @@ from harness.config import resolve
 from tasks import TASKS, make_env
 
 
+@cache
 def task_shape(task: str, size: int, stack: int) -> tuple[tuple[int, ...], int]:
-    """The task's observation shape (views, 3 * stack, size, size) and action size."""
+    """The task's observation shape (views, 3 * stack, size, size) and action size (one
+    environment made per task and size: a SAPIEN one takes seconds)."""
     env = make_env(task, seed=0, render_size=size, frame_stack=stack)
     obs_shape, action_dim = env.observation_space.shape, env.action_space.shape[0]
     env.close()

@@ -45,9 +45,10 @@ def main() -> None:
         env.reset(seed=args.seed * 1000 + k)
         total, done, success = 0.0, False, []
         while not done:
-            action = rng.uniform(-1.0, 1.0, env.action_space.shape)
             if args.zero:
-                action = np.zeros_like(action)
+                action = np.zeros(env.action_space.shape)
+            else:
+                action = rng.uniform(-1.0, 1.0, env.action_space.shape)
             _, reward, terminated, truncated, info = env.step(action)
             total += reward
             done = terminated or truncated

@@ -30,7 +30,8 @@ errors of a K-episode mean."""
 
 @dataclass(frozen=True)
 class Band:
-    """The random policy's episode returns on one task."""
+    """A reference policy's episode returns on one task: the random policy's band (`edges`), or
+    the scripted policy's mean and spread (`load_ceiling`)."""
 
     task: str
     mean: float

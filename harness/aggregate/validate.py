@@ -104,33 +104,41 @@ def _cell(values: list[float]) -> str:
     return f"{np.mean(values):.0f} ± {np.std(values, ddof=1):.0f}"
 
 
-def returns_table(columns: list[tuple[str, list[Run]]], frames: list[int]) -> list[str]:
-    """Rows of seed means ± std per column at each frame, aligned as plain text."""
+def _table(columns: list[tuple[str, list[Run]]], frames: list[int], value) -> list[str]:
+    """Rows of `value(runs, frame)` per column at each frame, aligned as plain text."""
     rows = [["frames", *(name for name, _ in columns)]]
     for frame in frames:
-        rows.append([frame_label(frame), *(_cell(_scores(runs, frame)) for _, runs in columns)])
+        rows.append([frame_label(frame), *(value(runs, frame) for _, runs in columns)])
     widths = [max(len(row[i]) for row in rows) for i in range(len(rows[0]))]
     return ["  ".join(cell.rjust(w) for cell, w in zip(row, widths)) for row in rows]
 
 
-def _success_cell(runs: list[Run], frame: int) -> str:
+def returns_table(columns: list[tuple[str, list[Run]]], frames: list[int]) -> list[str]:
+    """Rows of seed means ± std per column at each frame."""
+    return _table(columns, frames, lambda runs, frame: _cell(_scores(runs, frame)))
+
+
+def _success_rates(runs: list[Run], frame: int) -> tuple[float, float] | None:
+    """The share of the runs' episodes at `frame` that succeed at their last step and at some
+    step; None where none of them reports success."""
     flags = [
         e.success for r in runs for e in r.evaluations if e.frame == frame and e.success is not None
     ]
     if not flags:
-        return "–"
+        return None
     pooled = np.concatenate(flags)
-    return f"{pooled[:, 1].mean():.2f} / {pooled[:, 0].mean():.2f}"
+    return float(pooled[:, 1].mean()), float(pooled[:, 0].mean())
+
+
+def _success_cell(runs: list[Run], frame: int) -> str:
+    rates = _success_rates(runs, frame)
+    return "–" if rates is None else f"{rates[0]:.2f} / {rates[1]:.2f}"
 
 
 def success_table(columns: list[tuple[str, list[Run]]], frames: list[int]) -> list[str]:
     """Rows of the share of the seeds' evaluation episodes that succeed, at their last step and
     at some step, per column at each frame (tasks that report success: SAPIEN)."""
-    rows = [["frames", *(name for name, _ in columns)]]
-    for frame in frames:
-        rows.append([frame_label(frame), *(_success_cell(runs, frame) for _, runs in columns)])
-    widths = [max(len(row[i]) for row in rows) for i in range(len(rows[0]))]
-    return ["  ".join(cell.rjust(w) for cell, w in zip(row, widths)) for row in rows]
+    return _table(columns, frames, _success_cell)
 
 
 def _against_ceiling(runs: list[Run], frame: int, ceiling: Band | None) -> list[str]:
@@ -143,12 +151,11 @@ def _against_ceiling(runs: list[Run], frame: int, ceiling: Band | None) -> list[
             f"seed mean over the scripted policy's: {np.mean(scores) / ceiling.mean:.2f} "
             f"at {frame_label(frame)}"
         )
-    success = _success_cell(runs, frame)
-    if success != "–":
-        end, once = success.split(" / ")
+    rates = _success_rates(runs, frame)
+    if rates is not None:
         out.append(
-            f"success at {frame_label(frame)}: {end} of the episodes at their last step, "
-            f"{once} at some step"
+            f"success at {frame_label(frame)}: {rates[0]:.2f} of the episodes at their last "
+            f"step, {rates[1]:.2f} at some step"
         )
     return out
 
@@ -156,7 +163,7 @@ def _against_ceiling(runs: list[Run], frame: int, ceiling: Band | None) -> list[
 def _verdict(learns: bool, runs: list[Run], frame: int) -> str:
     if not learns:
         return "does not clear the random band at its last two evaluations on every seed"
-    if _success_cell(runs, frame) == "0.00 / 0.00":
+    if _success_rates(runs, frame) == (0.0, 0.0):
         # Above the random policy on the dense reward, which pays for reaching alone.
         return (
             "leaves the random band (every seed above it at its last two evaluations) but has "
