@@ -71,6 +71,10 @@ class DrQConfig:
     """Transitions kept in the replay."""
     seed_steps: int = 1000
     """Agent steps of uniform random actions before the first update."""
+    fused_augs: bool = False
+    """Encode the M shifts of the observation in one pass of the critic's encoder, and the K
+    shifts of the next observation in one pass of each encoder the target reads, instead of
+    one pass per shift: the same losses (Eq. 3 and 4), fewer and larger conv calls."""
     views: str = "stack"
     """How this single-view agent consumes the task's views: 'stack' them along channels or
     keep the 'first'. DMC tasks have one camera, so both are the paper's setting."""
@@ -196,27 +200,36 @@ class DrQAgent:
 
     def update_critic(self, obs_augs, action, reward, discount, next_augs) -> dict[str, float]:
         nets, cfg = self.nets, self.cfg
+        k = m = 1  # shifts per encoder pass
+        if cfg.fused_augs:  # each list as one batch of (K or M) * B
+            k, m = len(next_augs), len(obs_augs)
+            next_augs, obs_augs = [torch.cat(next_augs)], [torch.cat(obs_augs)]
         # Target: the TD target averaged over K shifts of the next observation.
         with torch.no_grad():
             targets = []
             for next_obs in next_augs:
                 next_action, log_pi, _ = nets.actor.sample(nets.actor_features(next_obs))
                 q1, q2 = nets.target_critic(nets.target_features(next_obs), next_action)
-                next_v = soft_value(q1, q2, log_pi, nets.alpha)
+                next_v = soft_value(q1, q2, log_pi, nets.alpha).view(k, -1, 1)
                 targets.append(td_target(reward, discount, cfg.discount, next_v))
-            target_q = torch.stack(targets).mean(0)
+            target_q = torch.cat(targets).mean(0)
         # Loss: averaged over M shifts of the observation. (The reference code sums the M
-        # terms; the paper's Eq. 4 averages them.)
+        # terms; the paper's Eq. 4 averages them.) A fused batch's mean squared error is the
+        # mean of its M shifts' errors.
         losses, q_mean = [], 0.0
         for obs in obs_augs:
-            q1, q2 = nets.critic(nets.critic_features(obs), action)
-            losses.append(critic_loss(q1, q2, target_q))
-            q_mean += q1.mean().item() / len(obs_augs)
+            q1, q2 = nets.critic(nets.critic_features(obs), action.repeat(m, 1))
+            losses.append(critic_loss(q1, q2, target_q.repeat(m, 1)))
+            q_mean += q1.detach().mean() / len(obs_augs)
         loss = torch.stack(losses).mean()
         self.critic_opt.zero_grad(set_to_none=True)
         loss.backward()
         self.critic_opt.step()
-        return {"critic_loss": loss.item(), "q": q_mean, "target_q": target_q.mean().item()}
+        return {
+            "critic_loss": loss.item(),
+            "q": float(q_mean),
+            "target_q": target_q.mean().item(),
+        }
 
     def state_dict(self) -> dict:
         return state_of(self.nets, self.optimizers)

@@ -219,9 +219,11 @@ def cmd_run(args: argparse.Namespace) -> int:
         restart=args.restart,
     )
     if args.executor != "slurm":  # a Slurm job checks the device of the node it runs on
-        from harness.loop import resolve_device
+        from harness.loop import check_compute, resolve_device
 
-        resolve_device(args.device)
+        device = resolve_device(args.device)
+        for run in runs:
+            check_compute(run.config, device)
     # The first write into --out: an unwritable place stops the command here, in one line.
     record_expansion(args.out, runs)
     if args.extend:

@@ -19,6 +19,7 @@ from dataclasses import dataclass
 from functools import cache
 
 from algorithms import ALGORITHMS, AlgorithmEntry
+from algorithms.common.compute import PRECISIONS
 from harness.errors import UserError
 from tasks import SUITES, TASKS
 
@@ -42,6 +43,15 @@ class TrainConfig:
     this order (`--set cameras=0,1`: cheetah's side and back); empty takes the task table's
     cameras ((0,) for every DMC task). config.json keeps this setting here and the cameras
     rendered at its top level (`cameras`)."""
+    precision: str = "fp32"
+    """Number precision of every network's forward pass: 'fp32', or 'bf16' (autocast, fp32
+    outputs; losses, targets, optimizer state and replay stay fp32), refused on a device
+    without native bf16 (`algorithms/common/compute.py`)."""
+    channels_last: bool = False
+    """Conv weights stored NHWC (channels last), the layout of oneDNN's and cuDNN's fastest
+    conv kernels."""
+    compile: bool = False
+    """torch.compile each network's forward and backward (compiled at the first update)."""
 
     def __post_init__(self) -> None:
         for name in ("frames", "eval_every_frames", "eval_episodes"):
@@ -49,6 +59,8 @@ class TrainConfig:
                 raise ValueError(f"{name}={getattr(self, name)} must be > 0")
         if self.action_repeat < 0:
             raise ValueError(f"action_repeat={self.action_repeat} must be >= 0")
+        if self.precision not in PRECISIONS:
+            raise ValueError(f"precision={self.precision!r}; valid: {', '.join(PRECISIONS)}")
         if any(c < 0 for c in self.cameras):
             raise ValueError(f"cameras={_ids(self.cameras)}: camera ids must be >= 0")
 

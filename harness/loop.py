@@ -51,6 +51,7 @@ import numpy as np
 import torch
 
 from algorithms import ALGORITHMS
+from algorithms.common import compute
 from algorithms.common.replay import Replay
 from harness import store
 from harness.config import ResolvedConfig
@@ -155,6 +156,16 @@ def resolve_device(name: str) -> torch.device:
     return torch.device(name)
 
 
+def check_compute(cfg: ResolvedConfig, device: torch.device) -> None:
+    """A precision the device cannot run natively stops the run before anything is written."""
+    try:
+        compute.check_precision(cfg.train.precision, device)
+    except ValueError as err:
+        from harness.errors import UserError
+
+        raise UserError(f"--set {err}") from None
+
+
 def _rng_state() -> dict:
     """Every global RNG, as plain python values and CPU tensors."""
     state = {
@@ -197,6 +208,7 @@ def train(
             return "done"
         folder.check_resumable()
         dev = resolve_device(device)
+        check_compute(cfg, dev)
         if threads > 0:
             torch.set_num_threads(threads)
         if folder.config() is None:
@@ -227,6 +239,14 @@ class _Run:
         obs_shape = self.env.observation_space.shape
         self.action_dim = self.env.action_space.shape[0]
         self.agent = make_agent_fn(cfg, obs_shape, self.action_dim, device)
+        train_cfg = cfg.train
+        compute.configure(
+            self.agent,
+            device,
+            precision=train_cfg.precision,
+            channels_last=train_cfg.channels_last,
+            compile=train_cfg.compile,
+        )
         self.recurrent = bool(getattr(self.agent, "recurrent", False))
         """The agent acts from a recurrent state (`Agent.act`): episodes are never cut."""
         self.replay = Replay(

@@ -28,6 +28,15 @@ def random_crop(
     dev = flat.device
     oy = torch.randint(0, h - size + 1, (n,), device=dev, generator=generator)
     ox = torch.randint(0, w - size + 1, (n,), device=dev, generator=generator)
+    if dev.type == "cpu":
+        # One slice per image: the pixels and the channels-last layout of the gather below,
+        # 1.6-4 times faster on a CPU (benchmarks/update_time.py --crop).
+        hwc = flat.permute(0, 2, 3, 1)
+        windows = [
+            img[y : y + size, x : x + size]
+            for img, y, x in zip(hwc, oy.tolist(), ox.tolist(), strict=True)
+        ]
+        return torch.stack(windows).permute(0, 3, 1, 2).reshape(*lead, c, size, size)
     rows = (oy[:, None] + torch.arange(size, device=dev))[:, :, None]  # (n, s, 1)
     cols = (ox[:, None] + torch.arange(size, device=dev))[:, None, :]  # (n, 1, s)
     out = flat[torch.arange(n, device=dev)[:, None, None], :, rows, cols]  # (n, s, s, c)
