@@ -179,7 +179,7 @@ class DrQAgent:
 
     def update(self, replay: Replay, step: int) -> dict[str, float]:
         cfg = self.cfg
-        batch = replay.sample_transitions(cfg.batch_size)
+        batch = replay.sample_transitions(cfg.batch_size, self.device)
         obs, next_obs = self._obs(batch["obs"]), self._obs(batch["next_obs"])
         action = torch.as_tensor(batch["action"], device=self.device)
         reward = torch.as_tensor(batch["reward"], device=self.device)[:, None]
@@ -226,9 +226,9 @@ class DrQAgent:
         loss.backward()
         self.critic_opt.step()
         return {
-            "critic_loss": loss.item(),
-            "q": float(q_mean),
-            "target_q": target_q.mean().item(),
+            "critic_loss": loss.detach(),
+            "q": q_mean,
+            "target_q": target_q.mean().detach(),
         }
 
     def state_dict(self) -> dict:

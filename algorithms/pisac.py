@@ -430,7 +430,7 @@ class PISACAgent:
         own: x0 = o_t, x1 = o_{t+1}, y0 = o_{t+S}, y1 = o_{t+S+1}; a0 = a_t..a_{t+S-1}
         flattened, r0 = r_t..r_{t+S-1}, r1 = r_{t+1}..r_{t+S}; SAC's a_t, r_t, d_t."""
         s = self.cfg.frame_stack
-        seq = replay.sample_sequences(self.cfg.batch_size, s + 1)
+        seq = replay.sample_sequences(self.cfg.batch_size, s + 1, self.device)
         obs = seq["obs"]
         b = obs.shape[0]
         action = torch.as_tensor(seq["action"], device=self.device)
@@ -497,13 +497,13 @@ class PISACAgent:
         t_loss.backward()
         self.alpha_opt.step()
         return {
-            "critic_loss": loss.item(),
-            "q": q1.mean().item(),
-            "target_q": target_q.mean().item(),
-            "actor_loss": a_loss.item(),
-            "alpha_loss": t_loss.item(),
-            "alpha": nets.alpha.item(),
-            "entropy": -log_pi.mean().item(),
+            "critic_loss": loss.detach(),
+            "q": q1.mean().detach(),
+            "target_q": target_q.mean().detach(),
+            "actor_loss": a_loss.detach(),
+            "alpha_loss": t_loss.detach(),
+            "alpha": nets.alpha.detach(),
+            "entropy": -log_pi.mean().detach(),
         }
 
     def update_ceb(self, w: dict[str, torch.Tensor]) -> dict[str, float]:
@@ -525,9 +525,9 @@ class PISACAgent:
         self.ceb_opt.step()
         soft_update(nets.e, nets.b, cfg.ema_tau)
         return {
-            "ceb_loss": loss.item(),
-            "i_xz_y": terms["i_xz_y"].item(),
-            "i_yz": terms["i_yz"].item(),
+            "ceb_loss": loss.detach(),
+            "i_xz_y": terms["i_xz_y"].detach(),
+            "i_yz": terms["i_yz"].detach(),
         }
 
     def state_dict(self) -> dict:

@@ -50,8 +50,10 @@ class Agent(Protocol):
         """
         ...
 
-    def update(self, replay: Replay, step: int) -> dict[str, float]:
-        """One learning step at agent step `step`; returns scalar metrics."""
+    def update(self, replay: Replay, step: int) -> dict[str, float | torch.Tensor]:
+        """One learning step at agent step `step`; returns scalar metrics, as 0-d tensors on
+        the agent's device (the loop sums them there and reads them once an episode, so that
+        an update never waits for a GPU) or python floats."""
         ...
 
     # Optional: `pretrain(self, replay: Replay, i: int) -> dict[str, float]`, one

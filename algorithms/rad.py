@@ -210,7 +210,7 @@ class RADAgent:
 
     def update(self, replay: Replay, step: int) -> dict[str, float]:
         cfg = self.cfg
-        batch = replay.sample_transitions(cfg.batch_size)
+        batch = replay.sample_transitions(cfg.batch_size, self.device)
         obs = self.augment(self._obs(batch["obs"]))
         next_obs = self.augment(self._obs(batch["next_obs"]))
         action = torch.as_tensor(batch["action"], device=self.device)
@@ -240,9 +240,9 @@ class RADAgent:
         loss.backward()
         self.critic_opt.step()
         return {
-            "critic_loss": loss.item(),
-            "q": q1.mean().item(),
-            "target_q": target_q.mean().item(),
+            "critic_loss": loss.detach(),
+            "q": q1.mean().detach(),
+            "target_q": target_q.mean().detach(),
         }
 
     def state_dict(self) -> dict:

@@ -52,6 +52,9 @@ class TrainConfig:
     conv kernels."""
     compile: bool = False
     """torch.compile each network's forward and backward (compiled at the first update)."""
+    inference_mode: bool = dataclasses.field(default=False, metadata={"result": False})
+    """Act (training and evaluation) under torch.inference_mode rather than no_grad alone:
+    the same actions."""
 
     def __post_init__(self) -> None:
         for name in ("frames", "eval_every_frames", "eval_episodes"):

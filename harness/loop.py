@@ -315,6 +315,7 @@ class _Run:
         c = self.counters
         episode = None
         if self.episode is not None:
+            self._read_sums(self.episode)
             episode = {"env": self.env.get_state()} | vars(self.episode)
         ckpt = {
             "agent": self.agent.state_dict(),
@@ -421,13 +422,13 @@ class _Run:
                     return False
             if recurrent:
                 # Called in the seed steps too, so that its state has seen the whole episode.
-                action = self.agent.act(ep.obs, sample=True, first=first, prev_action=prev_action)
+                action = self._act(ep.obs, sample=True, first=first, prev_action=prev_action)
                 if seeding:
                     action = self._random_action()
             elif c.step < cfg.agent.seed_steps:
                 action = self._random_action()
             else:
-                action = self.agent.act(ep.obs, sample=True)
+                action = self._act(ep.obs, sample=True)
             ep.obs, reward, terminated, truncated, info = self.env.step(action)
             if recurrent:
                 first, prev_action = False, np.array(action, np.float32)
@@ -437,9 +438,12 @@ class _Run:
             c.step += 1
             c.frame = ep.start_frame + info["frames"]
             if (not seeding) if recurrent else c.step > cfg.agent.seed_steps:
-                metrics = self.agent.update(self.replay, c.step)
-                for key, value in metrics.items():
-                    if not math.isfinite(value):
+                # Metrics may be tensors on the agent's device: summed there (in float64) and
+                # read once, at the episode's end, so that no update waits for the device.
+                for key, value in self.agent.update(self.replay, c.step).items():
+                    if isinstance(value, torch.Tensor):
+                        value = value.detach().double()
+                    elif not math.isfinite(value):
                         raise NonFiniteLoss(f"{key}={value} at step {c.step} (frame {c.frame})")
                     ep.sums[key] = ep.sums.get(key, 0.0) + value
                     ep.counts[key] = ep.counts.get(key, 0) + 1
@@ -447,6 +451,7 @@ class _Run:
                 ep.seconds += time.perf_counter() - start
                 return False
         self.episode = None
+        self._read_sums(ep)
         c.episode += 1
         fps = (c.frame - ep.start_frame) / max(ep.seconds + time.perf_counter() - start, 1e-9)
         row = {
@@ -466,6 +471,35 @@ class _Run:
                     self.writer.add_scalar(f"train/{key}", value, c.frame)
         return True
 
+    def _act(self, obs: np.ndarray, **kwargs) -> np.ndarray:
+        """The agent's action, under torch.inference_mode where the run asks for it (the
+        agents act under no_grad already; inference mode also skips autograd's version
+        counting)."""
+        if self.cfg.train.inference_mode:
+            with torch.inference_mode():
+                return self.agent.act(obs, **kwargs)
+        return self.agent.act(obs, **kwargs)
+
+    def _read_sums(self, ep: Episode) -> None:
+        """The episode's metric sums as python floats (one read from the device), each
+        checked: a non-finite one fails the run."""
+        keys = list(ep.sums)
+        values = [ep.sums[k] for k in keys]
+        if any(isinstance(v, torch.Tensor) for v in values):
+            device = next(v.device for v in values if isinstance(v, torch.Tensor))
+            values = torch.stack(
+                [torch.as_tensor(v, dtype=torch.float64, device=device) for v in values]
+            )
+            values = values.cpu().tolist()
+        ep.sums = dict(zip(keys, map(float, values)))
+        c = self.counters
+        for key, value in ep.sums.items():
+            if not math.isfinite(value):
+                raise NonFiniteLoss(
+                    f"{key}={value / ep.counts[key]} (mean) in the training episode ending at "
+                    f"step {c.step} (frame {c.frame})"
+                )
+
     def _random_action(self) -> np.ndarray:
         """A seed step's uniform random action."""
         return self.action_rng.uniform(-1.0, 1.0, self.action_dim).astype(np.float32)
@@ -480,7 +514,7 @@ class _Run:
             i = c.pretrain_done
             metrics = self.agent.pretrain(self.replay, i)
             for key, value in metrics.items():
-                if not math.isfinite(value):
+                if not math.isfinite(float(value)):
                     raise NonFiniteLoss(
                         f"{key}={value} in pretraining update {i} of {total} "
                         f"(step {c.step}, frame {c.frame})"
@@ -521,10 +555,10 @@ class _Run:
             first, prev_action = True, np.zeros(self.action_dim, np.float32)
             while not done:
                 if recurrent:
-                    action = self.agent.act(obs, sample=False, first=first, prev_action=prev_action)
+                    action = self._act(obs, sample=False, first=first, prev_action=prev_action)
                     first, prev_action = False, np.array(action, np.float32)
                 else:
-                    action = self.agent.act(obs, sample=False)
+                    action = self._act(obs, sample=False)
                 obs, reward, terminated, truncated, info = self.eval_env.step(action)
                 total += reward
                 length += 1

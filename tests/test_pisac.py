@@ -290,7 +290,7 @@ def test_copies_move_only_by_their_moving_averages(monkeypatch):
 
 def test_temperature_loss_is_on_log_alpha_toward_minus_half_the_action_dims():
     agent, replay = make_agent(action_dim=2, init_log_alpha=0.3)
-    metrics = agent.update_sac(agent.window(replay))
+    metrics = {k: float(v) for k, v in agent.update_sac(agent.window(replay)).items()}
     gap = metrics["entropy"] - agent.nets.target_entropy  # -log pi - target, batch mean
     assert agent.nets.target_entropy == -1.0
     assert metrics["alpha_loss"] == pytest.approx(0.3 * gap, rel=1e-5)

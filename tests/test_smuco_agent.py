@@ -112,6 +112,7 @@ def test_each_switch_removes_its_term(use_rec, use_ll, use_tc):
     metrics, _, _ = agent.update_representation(views, action)
     on = {"rec_loss": use_rec, "ll_loss": use_ll, "tc_loss": use_tc}
     assert {k for k in on if on[k]} == {k for k in metrics if k in on}
+    metrics = {k: float(v) for k, v in metrics.items()}  # 0-d tensors, as the loop reads them
     assert metrics["rep_loss"] == pytest.approx(sum(metrics.get(k, 0.0) for k in on), rel=1e-5)
     # Decoders are trained by L_LL alone and the prior by L_TC alone.
     assert got_grad(model.decoders) if use_ll else no_grad(model.decoders)

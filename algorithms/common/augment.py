@@ -28,19 +28,29 @@ def random_crop(
     dev = flat.device
     oy = torch.randint(0, h - size + 1, (n,), device=dev, generator=generator)
     ox = torch.randint(0, w - size + 1, (n,), device=dev, generator=generator)
-    if dev.type == "cpu":
-        # One slice per image: the pixels and the channels-last layout of the gather below,
-        # 1.6-4 times faster on a CPU (benchmarks/update_time.py --crop).
-        hwc = flat.permute(0, 2, 3, 1)
-        windows = [
-            img[y : y + size, x : x + size]
-            for img, y, x in zip(hwc, oy.tolist(), ox.tolist(), strict=True)
-        ]
-        return torch.stack(windows).permute(0, 3, 1, 2).reshape(*lead, c, size, size)
+    crop = crop_slices if dev.type == "cpu" else crop_gather
+    return crop(flat, oy, ox, size).reshape(*lead, c, size, size)
+
+
+def crop_gather(flat: torch.Tensor, oy: torch.Tensor, ox: torch.Tensor, size: int) -> torch.Tensor:
+    """Windows at offsets (oy, ox) of images (n, C, H, W) by one gather: (n, C, s, s) in a
+    channels-last layout. One kernel, for a GPU."""
+    n, dev = flat.shape[0], flat.device
     rows = (oy[:, None] + torch.arange(size, device=dev))[:, :, None]  # (n, s, 1)
     cols = (ox[:, None] + torch.arange(size, device=dev))[:, None, :]  # (n, 1, s)
-    out = flat[torch.arange(n, device=dev)[:, None, None], :, rows, cols]  # (n, s, s, c)
-    return out.permute(0, 3, 1, 2).reshape(*lead, c, size, size)
+    out = flat[torch.arange(n, device=dev)[:, None, None], :, rows, cols]  # (n, s, s, C)
+    return out.permute(0, 3, 1, 2)
+
+
+def crop_slices(flat: torch.Tensor, oy: torch.Tensor, ox: torch.Tensor, size: int) -> torch.Tensor:
+    """`crop_gather`'s windows, pixels and layout by one slice per image: 1.3-4 times faster
+    on a CPU (`benchmarks/update_time.py --crop`)."""
+    hwc = flat.permute(0, 2, 3, 1)
+    windows = [
+        img[y : y + size, x : x + size]
+        for img, y, x in zip(hwc, oy.tolist(), ox.tolist(), strict=True)
+    ]
+    return torch.stack(windows).permute(0, 3, 1, 2)
 
 
 def center_crop(x: torch.Tensor, size: int) -> torch.Tensor:

@@ -21,6 +21,8 @@ has no children.
 
 from __future__ import annotations
 
+import dataclasses
+
 import torch
 from torch import nn
 
@@ -33,11 +35,7 @@ def networks(agent: object) -> list[nn.Module]:
     for value in vars(agent).values():
         if not isinstance(value, nn.Module):
             continue
-        children = [
-            child
-            for child in _expand(value)
-            if any(True for _ in child.parameters())
-        ]
+        children = [child for child in _expand(value) if any(True for _ in child.parameters())]
         for child in children or [value]:
             found.setdefault(id(child), child)
     return list(found.values())
@@ -97,12 +95,20 @@ class _Autocast:
 
 
 def _to_float(out):
+    """A network's output with its floating tensors as fp32: tensors, tuples (named ones
+    too), lists, dicts and dataclasses of them (SMuCo's and PI-SAC's Gaussians)."""
     if isinstance(out, torch.Tensor):
         return out.float() if out.is_floating_point() else out
     if isinstance(out, tuple):
-        return tuple(_to_float(o) for o in out)
+        items = [_to_float(o) for o in out]
+        return type(out)(*items) if hasattr(out, "_fields") else tuple(items)
     if isinstance(out, list):
         return [_to_float(o) for o in out]
+    if isinstance(out, dict):
+        return {k: _to_float(v) for k, v in out.items()}
+    if dataclasses.is_dataclass(out) and not isinstance(out, type):
+        fields = {f.name: _to_float(getattr(out, f.name)) for f in dataclasses.fields(out)}
+        return dataclasses.replace(out, **fields)
     return out
 
 

@@ -91,10 +91,10 @@ def update_actor_and_temperature(
     a_loss.backward()
     alpha_opt.step()
     return {
-        "actor_loss": loss.item(),
-        "alpha_loss": a_loss.item(),
-        "alpha": nets.alpha.item(),
-        "entropy": -log_pi.mean().item(),
+        "actor_loss": loss.detach(),
+        "alpha_loss": a_loss.detach(),
+        "alpha": nets.alpha.detach(),
+        "entropy": -log_pi.mean().detach(),
     }
 
 

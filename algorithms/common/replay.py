@@ -41,6 +41,25 @@ class _Episode:
         return (n + 1) * self.frames[0].nbytes + n * per_step
 
 
+def stage(batch: dict[str, np.ndarray], device: torch.device | None) -> dict:
+    """A sampled batch as tensors on `device` (None: the numpy arrays as they are). On a CPU
+    the tensors share the arrays' memory; to a GPU each array goes through pinned memory and
+    a non-blocking copy, one per array and batch, so that the update queued behind it never
+    waits on a pageable copy."""
+    if device is None:
+        return batch
+    device = torch.device(device)
+    out = {}
+    for key, array in batch.items():
+        tensor = torch.from_numpy(np.ascontiguousarray(array))
+        if device.type == "cuda":
+            tensor = tensor.pin_memory().to(device, non_blocking=True)
+        elif device.type != "cpu":
+            tensor = tensor.to(device)
+        out[key] = tensor
+    return out
+
+
 class Replay:
     """Episode-structured replay with uniform sampling over stored transitions."""
 
@@ -120,22 +139,29 @@ class Replay:
         frames = np.moveaxis(ep.frames[idx], -5, -4)  # (*t, V, S, 3, H, W)
         return frames.reshape(*frames.shape[:-5], frames.shape[-5], -1, *frames.shape[-2:])
 
-    def sample_transitions(self, batch_size: int) -> dict[str, np.ndarray]:
-        """obs, next_obs: (B, V, 3S, H, W) uint8; action (B, A); reward, discount (B,)."""
+    def sample_transitions(self, batch_size: int, device: torch.device | None = None) -> dict:
+        """obs, next_obs: (B, V, 3S, H, W) uint8; action (B, A); reward, discount (B,).
+        numpy arrays, or with `device` tensors staged there (`stage`)."""
         seq = self.sample_sequences(batch_size, 1)
-        return {
-            "obs": seq["obs"][:, 0],
-            "next_obs": seq["obs"][:, 1],
-            "action": seq["action"][:, 0],
-            "reward": seq["reward"][:, 0],
-            "discount": seq["discount"][:, 0],
-        }
+        return stage(
+            {
+                "obs": seq["obs"][:, 0],
+                "next_obs": seq["obs"][:, 1],
+                "action": seq["action"][:, 0],
+                "reward": seq["reward"][:, 0],
+                "discount": seq["discount"][:, 0],
+            },
+            device,
+        )
 
-    def sample_sequences(self, batch_size: int, length: int) -> dict[str, np.ndarray]:
+    def sample_sequences(
+        self, batch_size: int, length: int, device: torch.device | None = None
+    ) -> dict:
         """Contiguous stretches of `length` steps, never across an episode boundary.
 
         obs: (B, T+1, V, 3S, H, W) uint8 (obs[:, t] is the observation before action[:, t]);
-        action (B, T, A); reward, discount (B, T).
+        action (B, T, A); reward, discount (B, T). numpy arrays, or with `device` tensors
+        staged there (`stage`).
         """
         ep_idx, start = self._choose(batch_size, length)
         first = self.episodes[0].frames[0]
@@ -162,7 +188,8 @@ class Replay:
             action[rows] = ep.action[steps]
             reward[rows] = ep.reward[steps]
             discount[rows] = ep.discount[steps]
-        return {"obs": obs, "action": action, "reward": reward, "discount": discount}
+        batch = {"obs": obs, "action": action, "reward": reward, "discount": discount}
+        return stage(batch, device)
 
     # -- checkpoints
     def state_dict(self) -> dict:

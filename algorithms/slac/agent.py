@@ -355,7 +355,7 @@ class SLACAgent:
 
     # -- learning
     def window(self, replay: Replay, batch_size: int) -> dict[str, torch.Tensor]:
-        seq = replay.sample_sequences(batch_size, self.cfg.sequence_length)
+        seq = replay.sample_sequences(batch_size, self.cfg.sequence_length, self.device)
         as_tensor = lambda x: torch.as_tensor(x, device=self.device)  # noqa: E731
         return {
             "images": self._images(seq["obs"]),
@@ -371,7 +371,7 @@ class SLACAgent:
         self.model_opt.zero_grad(set_to_none=True)
         loss.backward()
         self.model_opt.step()
-        return {k: v.item() for k, v in terms.items()}
+        return {k: v.detach() for k, v in terms.items()}
 
     def losses(self, w: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
         """The four losses of one update from the current weights; each reaches only its own
@@ -430,8 +430,8 @@ class SLACAgent:
         for opt in self.optimizers.values():
             opt.step()
         soft_update(self.nets.critic, self.nets.target_critic, self.cfg.tau)
-        metrics = {k: v.item() for k, v in out.items()}
-        metrics["alpha"] = self.nets.alpha.item()
+        metrics = {k: v.detach() for k, v in out.items()}
+        metrics["alpha"] = self.nets.alpha.detach()
         return metrics
 
     def state_dict(self) -> dict:

@@ -335,7 +335,7 @@ class SMuCoAgent:
     # -- learning
     def update(self, replay: Replay, step: int) -> dict[str, float]:
         cfg = self.cfg
-        batch = replay.sample_sequences(cfg.batch_size, cfg.seq_len)
+        batch = replay.sample_sequences(cfg.batch_size, cfg.seq_len, self.device)
         obs = torch.as_tensor(batch["obs"], device=self.device)
         action = torch.as_tensor(batch["action"], device=self.device)  # (B, T, A)
         reward = torch.as_tensor(batch["reward"], device=self.device)  # (B, T)
@@ -398,11 +398,11 @@ class SMuCoAgent:
         self.model_opt.zero_grad(set_to_none=True)
         loss.backward()
         self.model_opt.step()
-        metrics = {k: v.item() for k, v in terms.items()}
-        metrics["rep_loss"] = loss.item()
-        metrics["post_std"] = post.var.sqrt().mean().item()
+        metrics = {k: v.detach() for k, v in terms.items()}
+        metrics["rep_loss"] = loss.detach()
+        metrics["post_std"] = post.var.sqrt().mean().detach()
         if cfg.use_ll:
-            metrics["decoder_std"] = sigma.mean().item()
+            metrics["decoder_std"] = sigma.mean().detach()
         return metrics, post, z
 
     def update_critic(
@@ -431,9 +431,9 @@ class SMuCoAgent:
         loss.backward()
         self.critic_opt.step()
         return {
-            "critic_loss": loss.item(),
-            "q": q1.mean().item(),
-            "target_q": target_q.mean().item(),
+            "critic_loss": loss.detach(),
+            "q": q1.mean().detach(),
+            "target_q": target_q.mean().detach(),
         }
 
     def update_actor_and_temperature(self, h_obs: torch.Tensor) -> dict[str, float]:
@@ -451,10 +451,10 @@ class SMuCoAgent:
         a_loss.backward()
         self.alpha_opt.step()
         return {
-            "actor_loss": loss.item(),
-            "alpha_loss": a_loss.item(),
-            "alpha": self.alpha.item(),
-            "entropy": -log_pi.mean().item(),
+            "actor_loss": loss.detach(),
+            "alpha_loss": a_loss.detach(),
+            "alpha": self.alpha.detach(),
+            "entropy": -log_pi.mean().detach(),
         }
 
     # -- checkpoints
