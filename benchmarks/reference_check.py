@@ -557,7 +557,9 @@ def run_ours(algo: str, agent: Agent, inputs: Inputs) -> Outcome:
         if algo == "drq"
         else mock.patch.object(algorithms.rad, "random_crop", crop)
     )
-    replay = types.SimpleNamespace(sample_transitions=lambda n: inputs.batch)
+    # The agent asks for the batch staged on its device (the CPU here): the arrays as tensors.
+    staged = {key: torch.as_tensor(value) for key, value in inputs.batch.items()}
+    replay = types.SimpleNamespace(sample_transitions=lambda n, device=None: staged)
     name_of = {id(p): n for n, p in nets.named_parameters()}
     with mock.patch.object(ConvTrunk, "forward", _trunk_forward):
         with torch.no_grad():

@@ -64,17 +64,16 @@ def measure(algo: str, preset: str, task: str, steps: int, seed: int, overrides:
         env._render = timed_render
     obs_shape, action_dim = env.observation_space.shape, env.action_space.shape[0]
     agent = ALGORITHMS[algo].agent(a, obs_shape, action_dim, torch.device("cpu"))
-    t = cfg.train
-    if t.precision != "fp32" or t.channels_last or t.compile:
+    # The compute settings as the loop applies them (an older checkout, `--code`, has none).
+    settings = {k: getattr(cfg.train, k, False) for k in ("channels_last", "compile")}
+    precision = getattr(cfg.train, "precision", "fp32")
+    if precision != "fp32" or any(settings.values()):
         from algorithms.common import compute
 
-        compute.configure(
-            agent,
-            torch.device("cpu"),
-            precision=t.precision,
-            channels_last=t.channels_last,
-            compile=t.compile,
-        )
+        compute.configure(agent, torch.device("cpu"), precision=precision, **settings)
+    act_mode = (
+        torch.inference_mode if getattr(cfg.train, "inference_mode", False) else torch.no_grad
+    )
     episode_steps = TASKS[task].episode_frames // cfg.action_repeat
     replay = Replay(a.replay_capacity, a.frame_stack, episode_steps, action_dim, seed)
     rng = np.random.default_rng(seed)
@@ -88,7 +87,8 @@ def measure(algo: str, preset: str, task: str, steps: int, seed: int, overrides:
         if random_action:
             action = rng.uniform(-1, 1, action_dim).astype(np.float32)
         else:
-            action = agent.act(obs, sample=True)
+            with act_mode():
+                action = agent.act(obs, sample=True)
         t1 = time.perf_counter()
         obs, reward, terminated, truncated, info = env.step(action)
         t2 = time.perf_counter()

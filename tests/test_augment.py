@@ -3,9 +3,15 @@
 import pytest
 import torch
 
+import torch.nn.functional as F
+
 from algorithms.common.augment import (
     VIEW_GENERATORS,
     center_crop,
+    crop_gather,
+    crop_slices,
+    pad_images,
+    symmetric_pad,
     make_views,
     random_color_jitter,
     random_crop,
@@ -46,6 +52,27 @@ def test_random_shift_moves_by_at_most_pad():
     src_y, src_x = out[:, 0, 5, 5] // 16, out[:, 0, 5, 5] % 16
     assert ((src_y - 5).abs() <= 2).all() and ((src_x - 5).abs() <= 2).all()
     assert len(set(zip(src_y.tolist(), src_x.tolist()))) > 5
+
+
+def test_the_crops_two_paths_give_the_same_pixels_and_layout():
+    x = torch.randint(0, 256, (7, 9, 20, 20), dtype=torch.uint8)
+    oy, ox = torch.randint(0, 9, (7,)), torch.randint(0, 9, (7,))
+    a, b = crop_slices(x, oy, ox, 12), crop_gather(x, oy, ox, 12)
+    assert torch.equal(a, b) and a.stride() == b.stride()
+
+
+@pytest.mark.parametrize("mode", ["replicate", "symmetric"])
+def test_the_shift_pads_in_the_frames_dtype_as_the_float_pads_do(mode):
+    x = torch.randint(0, 256, (3, 6, 11, 11), dtype=torch.uint8)
+    expected = F.pad(x.float(), (4,) * 4, mode="replicate") if mode == "replicate" else None
+    if expected is None:
+        expected = symmetric_pad(x.float(), 4)
+    padded = pad_images(x, 4, mode)
+    assert padded.dtype == torch.uint8 and torch.equal(padded.float(), expected)
+    shifted = random_shift(x, 4, torch.Generator().manual_seed(0), mode)
+    assert shifted.dtype == torch.uint8 and shifted.shape == x.shape
+    with pytest.raises(ValueError, match="unknown pad mode 'zero'; valid: replicate, symmetric"):
+        pad_images(x, 4, "zero")
 
 
 def test_center_crop():

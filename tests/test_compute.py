@@ -231,3 +231,32 @@ def test_acting_under_inference_mode_gives_the_same_actions(algo):
         inside = agent.act(obs, sample=False, **kwargs)
     np.testing.assert_array_equal(plain, inside)
     agent.update(replay, 2)  # training goes on after acting in inference mode
+
+
+def test_device_cuda_without_a_gpu_is_one_line_and_writes_nothing(cli, tmp_path):
+    out = tmp_path / "runs"
+    p = cli(
+        "run",
+        "--algo",
+        "drq",
+        "--task",
+        "dmc/cartpole-swingup",
+        "--preset",
+        "debug",
+        "--device",
+        "cuda",
+        "--frames",
+        "1000",
+        "--out",
+        str(out),
+    )
+    if torch.cuda.is_available():  # a GPU machine trains the run
+        assert p.returncode == 0, p.stderr
+        return
+    lines = p.stderr.strip().splitlines()
+    assert p.returncode == 2 and not out.exists()
+    assert (
+        len(lines) == 1
+        and "--device cuda" in lines[0]
+        and "valid choices here: auto, cpu" in lines[0]
+    )

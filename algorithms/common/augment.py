@@ -71,6 +71,17 @@ def symmetric_pad(x: torch.Tensor, pad: int) -> torch.Tensor:
 PAD_MODES = ("replicate", "symmetric")
 
 
+def pad_images(flat: torch.Tensor, pad: int, mode: str = "replicate") -> torch.Tensor:
+    """Pads the last two axes by `pad` in the input's dtype (uint8 frames stay uint8, a
+    quarter of float's bytes to move): 'replicate' repeats the edge pixel, 'symmetric'
+    mirrors the image with the edge included (`symmetric_pad`)."""
+    if mode == "replicate":
+        return F.pad(flat, (pad, pad, pad, pad), mode="replicate") if pad else flat
+    if mode == "symmetric":
+        return symmetric_pad(flat, pad)
+    raise ValueError(f"unknown pad mode {mode!r}; valid: {', '.join(PAD_MODES)}")
+
+
 def random_shift(
     x: torch.Tensor,
     pad: int,
@@ -78,17 +89,11 @@ def random_shift(
     mode: str = "replicate",
 ) -> torch.Tensor:
     """A random shift by up to `pad` pixels: pad, then crop back to H x W at a random offset
-    per image (both axes drawn apart). DrQ (Kostrikov et al., 2020) pads by replicating the
-    edge; PI-SAC's reference mirrors it (`mode="symmetric"`)."""
+    per image (both axes drawn apart), in the input's dtype. DrQ (Kostrikov et al., 2020)
+    pads by replicating the edge; PI-SAC's reference mirrors it (`mode="symmetric"`)."""
     flat, lead = _flat(x)
-    h = flat.shape[-2]
-    if mode == "replicate":
-        padded = F.pad(flat.float(), (pad, pad, pad, pad), mode="replicate")
-    elif mode == "symmetric":
-        padded = symmetric_pad(flat.float(), pad)
-    else:
-        raise ValueError(f"unknown pad mode {mode!r}; valid: {', '.join(PAD_MODES)}")
-    return random_crop(padded, h, generator).reshape(*lead, *flat.shape[-3:])
+    padded = pad_images(flat, pad, mode)
+    return random_crop(padded, flat.shape[-2], generator).reshape(*lead, *flat.shape[-3:])
 
 
 def _frames(x: torch.Tensor) -> torch.Tensor:

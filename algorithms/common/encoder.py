@@ -52,7 +52,8 @@ class ConvTrunk(nn.Module):
         self.apply(weight_init)
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
-        return self.convs(obs.float() / 255.0)
+        # uint8 / float promotes to float32 in one pass: the values of `obs.float() / 255.0`.
+        return self.convs((obs / 255.0) if obs.dtype == torch.uint8 else (obs.float() / 255.0))
 
 
 class Head(nn.Module):
