@@ -2,7 +2,6 @@
 
 import pytest
 import torch
-
 import torch.nn.functional as F
 
 from algorithms.common.augment import (
@@ -10,14 +9,14 @@ from algorithms.common.augment import (
     center_crop,
     crop_gather,
     crop_slices,
-    pad_images,
-    symmetric_pad,
     make_views,
+    pad_images,
     random_color_jitter,
     random_crop,
     random_grayscale,
     random_rotate,
     random_shift,
+    symmetric_pad,
 )
 
 
