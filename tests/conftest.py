@@ -25,6 +25,19 @@ def run_cli(*args: str, check: bool = False, timeout: float = 600) -> subprocess
     return proc
 
 
+def load_script(relative: str):
+    """A script of benchmarks/ or experiments/ (not packages) imported as a module, registered
+    under its file name, as its siblings import it."""
+    import importlib.util
+
+    path = ROOT / relative
+    spec = importlib.util.spec_from_file_location(path.stem, path)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[path.stem] = module
+    spec.loader.exec_module(module)
+    return module
+
+
 @pytest.fixture
 def cli():
     return run_cli

@@ -4,28 +4,21 @@ updates that never read a value back from the device, batches staged on the agen
 acting under inference mode."""
 
 import dataclasses
-import importlib.util
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
+from conftest import load_script
 from torch.utils._python_dispatch import TorchDispatchMode
 
 from algorithms.common import compute
 from algorithms.common.pixel_sac import PixelSACNets
 from harness.config import resolve
 
-ROOT = Path(__file__).resolve().parent.parent
-_spec = importlib.util.spec_from_file_location(
-    "update_time", ROOT / "benchmarks" / "update_time.py"
-)
-update_time = importlib.util.module_from_spec(_spec)
-sys.modules["update_time"] = update_time
-_spec.loader.exec_module(update_time)
+update_time = load_script("benchmarks/update_time.py")
 
 ALGOS = ["drq", "rad", "pisac", "slac", "smuco"]
+DEBUG_RUN = ("run", "--algo", "drq", "--task", "dmc/cartpole-swingup", "--preset", "debug")
 CPU = torch.device("cpu")
 
 
@@ -138,13 +131,7 @@ def test_precision_is_checked_against_the_device(cli, tmp_path):
         compute.check_precision("bf16", CPU)
     out = tmp_path / "runs"
     p = cli(
-        "run",
-        "--algo",
-        "drq",
-        "--task",
-        "dmc/cartpole-swingup",
-        "--preset",
-        "debug",
+        *DEBUG_RUN,
         "--set",
         "precision=bf16",
         "--out",
@@ -236,13 +223,7 @@ def test_acting_under_inference_mode_gives_the_same_actions(algo):
 def test_device_cuda_without_a_gpu_is_one_line_and_writes_nothing(cli, tmp_path):
     out = tmp_path / "runs"
     p = cli(
-        "run",
-        "--algo",
-        "drq",
-        "--task",
-        "dmc/cartpole-swingup",
-        "--preset",
-        "debug",
+        *DEBUG_RUN,
         "--device",
         "cuda",
         "--frames",

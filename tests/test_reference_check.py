@@ -1,23 +1,15 @@
 """benchmarks/reference_check.py without the reference code: its parameter copy and its
 comparison, run on our agent against a second agent given the same weights, see no difference."""
 
-import importlib.util
-import sys
 from dataclasses import replace
-from pathlib import Path
 
 import pytest
 import torch
+from conftest import load_script
 
 from algorithms import ALGORITHMS
 
-ROOT = Path(__file__).resolve().parent.parent
-_spec = importlib.util.spec_from_file_location(
-    "reference_check", ROOT / "benchmarks" / "reference_check.py"
-)
-rc = importlib.util.module_from_spec(_spec)
-sys.modules["reference_check"] = rc
-_spec.loader.exec_module(rc)
+rc = load_script("benchmarks/reference_check.py")
 
 
 @pytest.mark.parametrize("algo", ["drq", "rad"])
@@ -55,12 +47,7 @@ def test_copy_params_and_names_by_id_refuse_bad_maps():
 
 # benchmarks/slac_reference_check.py: its weight copy, its runs and its comparison, on our
 # latent model against a copy of itself (the port, toshikwa/slac.pytorch, is not needed).
-_slac_spec = importlib.util.spec_from_file_location(
-    "slac_reference_check", ROOT / "benchmarks" / "slac_reference_check.py"
-)
-src = importlib.util.module_from_spec(_slac_spec)
-sys.modules["slac_reference_check"] = src
-_slac_spec.loader.exec_module(src)
+src = load_script("benchmarks/slac_reference_check.py")
 
 
 def _small_latent_model(seed: int) -> torch.nn.Module:
