@@ -216,10 +216,12 @@ class DrQAgent:
         # Loss: averaged over M shifts of the observation. (The reference code sums the M
         # terms; the paper's Eq. 4 averages them.) A fused batch's mean squared error is the
         # mean of its M shifts' errors.
+        if m > 1:
+            action, target_q = action.repeat(m, 1), target_q.repeat(m, 1)
         losses, q_mean = [], 0.0
         for obs in obs_augs:
-            q1, q2 = nets.critic(nets.critic_features(obs), action.repeat(m, 1))
-            losses.append(critic_loss(q1, q2, target_q.repeat(m, 1)))
+            q1, q2 = nets.critic(nets.critic_features(obs), action)
+            losses.append(critic_loss(q1, q2, target_q))
             q_mean += q1.detach().mean() / len(obs_augs)
         loss = torch.stack(losses).mean()
         self.critic_opt.zero_grad(set_to_none=True)

@@ -70,10 +70,7 @@ def make_agent(cfg, obs_shape, action_dim: int, device: torch.device):
     """The algorithm's agent for a resolved config, its compute settings applied as the
     training loop applies them."""
     agent = ALGORITHMS[cfg.algo].agent(cfg.agent, obs_shape, action_dim, device)
-    t = cfg.train
-    compute.configure(
-        agent, device, precision=t.precision, channels_last=t.channels_last, compile=t.compile
-    )
+    compute.configure(agent, device, **compute.run_settings(cfg.train))
     return agent
 
 

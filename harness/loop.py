@@ -239,14 +239,7 @@ class _Run:
         obs_shape = self.env.observation_space.shape
         self.action_dim = self.env.action_space.shape[0]
         self.agent = make_agent_fn(cfg, obs_shape, self.action_dim, device)
-        train_cfg = cfg.train
-        compute.configure(
-            self.agent,
-            device,
-            precision=train_cfg.precision,
-            channels_last=train_cfg.channels_last,
-            compile=train_cfg.compile,
-        )
+        compute.configure(self.agent, device, **compute.run_settings(cfg.train))
         self.recurrent = bool(getattr(self.agent, "recurrent", False))
         """The agent acts from a recurrent state (`Agent.act`): episodes are never cut."""
         self.replay = Replay(
@@ -514,7 +507,8 @@ class _Run:
             i = c.pretrain_done
             metrics = self.agent.pretrain(self.replay, i)
             for key, value in metrics.items():
-                if not math.isfinite(float(value)):
+                value = float(value)  # a 0-d tensor is read here: pretraining is short
+                if not math.isfinite(value):
                     raise NonFiniteLoss(
                         f"{key}={value} in pretraining update {i} of {total} "
                         f"(step {c.step}, frame {c.frame})"

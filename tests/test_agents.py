@@ -178,3 +178,26 @@ def test_encoder_features_follow_each_papers_head(algo, squashed):
             torch.testing.assert_close(head(conv), expected)
     features = nets.critic_features(obs).detach()
     assert (features.abs().max() < 1.0) == squashed
+
+
+def test_drq_fused_augs_gives_the_losses_of_one_pass_per_shift(monkeypatch):
+    """fused_augs encodes the M (K) shifts as one batch: the same losses, up to rounding (the
+    policy's noise held at 0: one draw of 2B and two of B need not give the same numbers)."""
+    import copy
+    import dataclasses
+
+    from algorithms.common.augment import random_shift
+
+    agent, replay = make_agent("drq")
+    fused = copy.deepcopy(agent)
+    fused.cfg = dataclasses.replace(agent.cfg, fused_augs=True)
+    batch = replay.sample_transitions(8)
+    obs, next_obs = agent._obs(batch["obs"]), agent._obs(batch["next_obs"])
+    obs_augs = [random_shift(obs, agent.cfg.pad) for _ in range(2)]
+    next_augs = [random_shift(next_obs, agent.cfg.pad) for _ in range(2)]
+    rest = (torch.as_tensor(batch["action"]), torch.full((8, 1), 0.5), torch.ones(8, 1))
+    monkeypatch.setattr(torch, "randn_like", torch.zeros_like)
+    a = agent.update_critic(obs_augs, *rest, next_augs)
+    b = fused.update_critic(obs_augs, *rest, next_augs)
+    for key in a:
+        assert float(b[key]) == pytest.approx(float(a[key]), rel=1e-5), key

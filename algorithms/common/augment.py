@@ -43,8 +43,8 @@ def crop_gather(flat: torch.Tensor, oy: torch.Tensor, ox: torch.Tensor, size: in
 
 
 def crop_slices(flat: torch.Tensor, oy: torch.Tensor, ox: torch.Tensor, size: int) -> torch.Tensor:
-    """`crop_gather`'s windows, pixels and layout by one slice per image: 1.3-4 times faster
-    on a CPU (`benchmarks/update_time.py --crop`)."""
+    """`crop_gather`'s windows, pixels and layout by one slice per image: 1.3-2.1 times
+    faster on a CPU (`benchmarks/update_time.py --crop`, docs/benchmarks.md)."""
     hwc = flat.permute(0, 2, 3, 1)
     windows = [
         img[y : y + size, x : x + size]

@@ -121,6 +121,15 @@ def autocast_networks(nets: list[nn.Module], device_type: str) -> None:
         net.register_forward_hook(hooks.leave)
 
 
+SETTINGS = ("precision", "channels_last", "compile")
+"""The `TrainConfig` fields that `configure` applies."""
+
+
+def run_settings(train: object) -> dict:
+    """`configure`'s keyword arguments from a run's `TrainConfig`."""
+    return {name: getattr(train, name) for name in SETTINGS}
+
+
 def configure(
     agent: object,
     device: torch.device,
