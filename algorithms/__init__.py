@@ -21,6 +21,11 @@ class AlgorithmEntry:
     """Per-task settings under one preset alone: preset name -> task id -> settings, applied
     above `task_overrides` (so a `cpu` preset can shrink a paper's per-task value) and below
     `--frames` and `--set`; `harness.config.resolve` checks the names."""
+    readings: dict[str, dict] = field(default_factory=dict)
+    """Named readings of the method: name -> the agent settings where it departs from the
+    config's defaults, chosen by `--set reading=NAME` (the config's `reading` field) and
+    applied above every preset and per-task layer, below the other `--set` keys. A preset
+    changes scale; a reading changes the method."""
 
 
 ALGORITHMS: dict[str, AlgorithmEntry] = {
@@ -41,6 +46,10 @@ ALGORITHMS: dict[str, AlgorithmEntry] = {
         slac.PRESET_TASK_OVERRIDES,
     ),
     "smuco": AlgorithmEntry(
-        smuco.SMuCoConfig, smuco.SMuCoAgent, smuco.PRESETS, smuco.TASK_OVERRIDES
+        smuco.SMuCoConfig,
+        smuco.SMuCoAgent,
+        smuco.PRESETS,
+        smuco.TASK_OVERRIDES,
+        readings=smuco.READINGS,
     ),
 }

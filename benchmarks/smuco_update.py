@@ -1,19 +1,20 @@
 """SMuCo update time and images per second as the views V and the sequence length T grow,
-against the bare forward-backward of one view encoder plus decoder in the same run.
+against the bare forward-backward of one view encoder plus decoder on the same images, in the
+same run, for each named reading asked for.
 
 python benchmarks/smuco_update.py [--views 1,2,5,10] [--seq-lens 1,5,10] [--batch 8]
                                   [--view-size 64] [--threads 1] [--device auto]
-                                  [--sac-views act,train] [--critic-trains-encoder false,true]
+                                  [--readings default,literal,drq] [--reps 2]
 
-One SMuCo update encodes B (T+1) V views and decodes B T V of them (Algorithm 1, lines
-12-15: the representation step, then critic, actor and temperature); with `sac_views=act`
-(the default) it also encodes the B (T+1) V acting views SAC reads, forward only, and with
-`critic_trains_encoder=true` (the `cpu` preset's) it encodes SAC's B T V views once more, with
-gradient, for the critic's step. The bare
-baseline pushes the same numbers of images through one ViewEncoder and one ViewDecoder,
-forward and backward, with no optimizer, views, fusion, losses or SAC: the ratio of the two
-throughputs is the cost of everything around the convolutions. Frames are random; the paper's networks
-(Appendix A.2) are used at any batch.
+One SMuCo update (Algorithm 1, lines 12-15) encodes the B (T+1) V views of Eq. 8 and decodes
+B T V of them, with gradient; SAC then encodes the V views of its N transitions' next
+observations (K crops each, forward only, through the target encoders when there are any)
+and of the observations themselves (M crops, with gradient when the critic trains the
+encoders), N = B T with sac_transitions='all'. The bare baseline pushes exactly those images
+through one ViewEncoder (and the Eq. 8 share through one ViewDecoder), forward and backward
+where the update takes a gradient, with no optimizer, views, fusion, losses or SAC: the ratio
+of the two throughputs is the cost of everything around the convolutions. Frames are random;
+the paper's networks (Appendix A.2) are used at any batch.
 """
 
 from __future__ import annotations
@@ -27,10 +28,8 @@ import numpy as np
 import torch
 
 from algorithms.common.replay import Replay
-from algorithms.smuco import SMuCoAgent, SMuCoConfig
+from algorithms.smuco import READINGS, SMuCoAgent, SMuCoConfig
 from algorithms.smuco.model import ViewDecoder, ViewEncoder
-from harness.config import parse_value
-from harness.errors import UserError
 
 
 def sync(device: torch.device) -> None:
@@ -68,18 +67,36 @@ def update_step(cfg: SMuCoConfig, replay: Replay, device: torch.device):
     return lambda: agent.update(replay, 1)
 
 
-def bare_step(cfg: SMuCoConfig, encoded: int, decoded: int, device: torch.device):
-    """One encoder on `encoded` views and one decoder on `decoded` of their means, forward
-    and backward."""
+def images(cfg: SMuCoConfig) -> dict[str, int]:
+    """Views an update encodes or decodes: with gradient (Eq. 8's encoded and decoded, the
+    critic's when it trains the encoders) and forward only (the TD target's, and the
+    critic's when it does not)."""
+    b, t, v = cfg.batch_size, cfg.seq_len, cfg.num_views
+    n = b * t if cfg.sac_transitions == "all" else b
+    critic = max(cfg.critic_crops, 1) * n * v
+    return {
+        "encoded": b * (t + 1) * v + (critic if cfg.critic_trains_encoder else 0),
+        "decoded": b * t * v,
+        "forward": max(cfg.target_crops, 1) * n * v + (0 if cfg.critic_trains_encoder else critic),
+    }
+
+
+def bare_step(cfg: SMuCoConfig, device: torch.device):
+    """One encoder and one decoder on the images of `images(cfg)`: forward and backward
+    where the update takes a gradient, forward alone where it does not."""
+    count = images(cfg)
     shape = (3 * cfg.frame_stack, cfg.view_size, cfg.view_size)
     enc = ViewEncoder(shape, cfg.latent_dim, cfg.encoder_fc_dim, cfg.num_filters, cfg.min_var)
     dec = ViewDecoder(shape, enc.sizes, cfg.latent_dim, cfg.num_filters)
     enc, dec = enc.to(device), dec.to(device)
-    x = torch.rand(encoded, *shape, device=device) * 255
+    x = torch.rand(count["encoded"], *shape, device=device) * 255
+    y = torch.rand(count["forward"], *shape, device=device) * 255
 
     def step() -> None:
-        recon = dec(enc(x).mean[:decoded])
+        recon = dec(enc(x).mean[: count["decoded"]])
         recon.square().mean().backward()
+        with torch.no_grad():
+            enc(y)
 
     return step
 
@@ -93,20 +110,14 @@ def main() -> None:
     p.add_argument("--threads", type=int, default=0, help="torch CPU threads (0: default)")
     p.add_argument("--device", default="auto", choices=("auto", "cpu", "cuda"))
     p.add_argument("--reps", type=int, default=2, help="timed calls per setting")
-    p.add_argument("--sac-views", default="act", help="values of sac_views, e.g. act,train")
     p.add_argument(
-        "--critic-trains-encoder",
-        default="false",
-        help="values of critic_trains_encoder, e.g. false,true",
+        "--readings", default="default", help=f"named readings, of {', '.join(READINGS)}"
     )
     args = p.parse_args()
-    try:  # booleans as the harness's --set reads them
-        cte_values = [
-            parse_value("critic_trains_encoder", text, bool)
-            for text in args.critic_trains_encoder.split(",")
-        ]
-    except UserError as e:
-        p.error(f"--critic-trains-encoder: {e}")
+    readings = args.readings.split(",")
+    for name in readings:
+        if name not in READINGS:
+            p.error(f"--readings: unknown reading {name!r}; valid: {', '.join(READINGS)}")
     if args.threads > 0:
         torch.set_num_threads(args.threads)
     name = args.device if args.device != "auto" else "cuda" if torch.cuda.is_available() else "cpu"
@@ -121,31 +132,32 @@ def main() -> None:
     print(f"# SMuCo update, {hardware}, torch {torch.__version__}")
     print(f"# batch {args.batch}, {args.view_size}-px views rendered at {render}, paper networks")
     print(
-        "| V | T | SAC views | critic trains encoders | views encoded | s/update "
-        "| views/s (update) | views/s (bare enc+dec) | update / bare |"
+        "| V | T | reading | views encoded (with gradient + forward only) | s/update "
+        "| s (bare enc+dec) | update / bare throughput |"
     )
-    print("|---|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|")
     replay = make_replay(render, 3, max(seq_lens) + 5)
     for v in (int(x) for x in args.views.split(",")):
-        settings = itertools.product(seq_lens, args.sac_views.split(","), cte_values)
-        for t, sac_views, cte in settings:
+        for t, name in itertools.product(seq_lens, readings):
             cfg = SMuCoConfig(
+                **READINGS[name],
+                reading=name,
                 render_size=render,
                 view_size=args.view_size,
                 num_views=v,
                 seq_len=t,
                 batch_size=args.batch,
-                sac_views=sac_views,
-                critic_trains_encoder=cte,
             )
-            images = args.batch * (t + 1) * v  # through Eq. 8's encoders, with gradient
-            per_update = timed(update_step(cfg, replay, device), device, 1, args.reps)
-            bare = bare_step(cfg, images, args.batch * t * v, device)
-            per_bare = timed(bare, device, 1, args.reps)
+            count = images(cfg)
+            update, bare = update_step(cfg, replay, device), bare_step(cfg, device)
+            per_update, per_bare = [], []
+            for _ in range(args.reps):  # interleaved, so that both see the machine alike
+                per_update.append(timed(update, device, 1, 1))
+                per_bare.append(timed(bare, device, 1, 1))
+            up, ba = float(np.median(per_update)), float(np.median(per_bare))
             print(
-                f"| {v} | {t} | {sac_views} | {'yes' if cte else 'no'} | {images} | {per_update:.3f} | "
-                f"{images / per_update:.0f} | {images / per_bare:.0f} | "
-                f"{per_bare / per_update:.2f} |",
+                f"| {v} | {t} | {name} | {count['encoded']} + {count['forward']} | {up:.3f} "
+                f"| {ba:.3f} | {ba / up:.2f} |",
                 flush=True,
             )
 

@@ -6,8 +6,8 @@ default the first run) plays cartpole-swingup episodes, and every observation is
 at each probed agent's render size, so all agents are probed on the same states. The
 representation each agent's critic reads is recorded at every step: the critic head's 50-d
 features for RAD and DrQ (RAD on the centre crop it acts on), the joint posterior's mean for
-SMuCo (on the views it acts with, or on centre views with `--smuco-views center`: random
-acting views make one state's representation vary from call to call). A ridge read-out
+SMuCo (on the views it acts with: the centre windows, or its fixed windows with
+view_windows=fixed). A ridge read-out
 predicts the physical state (cart position, cosine and sine of the pole angle, cart
 velocity, pole angular velocity), and so does a small MLP read-out (the critic reads the
 features nonlinearly); each is scored by R^2 on held-out episodes, averaged over folds of
@@ -15,13 +15,11 @@ whole episodes, and says how much of each quantity the representation carries. T
 what random features of these frames already carry.
 
 python experiments/agent_probe.py RUN_DIR [RUN_DIR ...] [--behaviour RUN_DIR] [--episodes 20]
-    [--smuco-views act|center]
 """
 
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import os
 from pathlib import Path
 
@@ -32,6 +30,7 @@ import torch  # noqa: E402
 
 from algorithms import ALGORITHMS  # noqa: E402
 from harness.store import RunFolder  # noqa: E402
+from harness.store.identity import RETIRED_FIELDS  # noqa: E402
 from tasks import make_env  # noqa: E402
 
 TASK = "dmc/cartpole-swingup"
@@ -52,7 +51,9 @@ def load_agent(run: Path, shape: tuple[int, ...], action_dim: int, trained: bool
     folder = RunFolder(run)
     cfg = folder.config()
     entry = ALGORITHMS[cfg["algo"]]
-    fields = dict(cfg["agent"])
+    # Fields the code has retired (RETIRED_FIELDS) are left out: a SMuCo run stored with
+    # act_views or sac_views is read on the views the agent acts with now (centre windows).
+    fields = {k: v for k, v in cfg["agent"].items() if f"{cfg['algo']}.{k}" not in RETIRED_FIELDS}
     if cfg["algo"] == "rad":
         # RAD runs made before `encoder_tanh` existed squashed their features with tanh.
         fields.setdefault("encoder_tanh", True)
@@ -179,12 +180,6 @@ def main() -> None:
     p.add_argument("--ridge", type=float, default=1.0)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=1)
-    p.add_argument(
-        "--smuco-views",
-        choices=("act", "center"),
-        default="act",
-        help="SMuCo read on the views it acts with (its act_views) or on centre views",
-    )
     args = p.parse_args()
     if not 2 <= args.folds <= args.episodes:
         p.error(f"--folds {args.folds}: needs 2 <= folds <= --episodes ({args.episodes})")
@@ -209,8 +204,6 @@ def main() -> None:
         obs = stacked(episodes, cfg["agent"]["render_size"], cfg["agent"]["frame_stack"])
         for trained in (True, False):
             agent, frames = load_agent(run, obs.shape[1:], action_dim, trained)
-            if cfg["algo"] == "smuco" and args.smuco_views == "center":
-                agent.cfg = dataclasses.replace(agent.cfg, act_views="center")
             x = features(agent, obs)
             weights = "trained" if trained else "initial"
             for name, score in zip(

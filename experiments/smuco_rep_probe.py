@@ -50,14 +50,14 @@ DEFAULT_BEHAVIOUR = Path("results/validation-cpu-300k/drq/dmc/cartpole-swingup/s
 
 def configure(base: dict, text: str) -> SMuCoConfig:
     """The SMuCo config of `base` with the overrides 'k=v,k=v' of one --set, parsed as the
-    harness parses them; acting (and so the read-out) on centre views."""
+    harness parses them (the read-out is on the views the agent acts with)."""
     types = field_types(SMuCoConfig)
     sets = parse_overrides([item for item in text.split(",") if item])
     for key in sets:
         if key not in types:
             raise UserError(f"--set {key}: not a SMuCo config field; valid: {', '.join(types)}")
     values = base | {key: parse_value(key, value, types[key]) for key, value in sets.items()}
-    return SMuCoConfig(**values | {"act_views": "center"})
+    return SMuCoConfig(**values)
 
 
 def fill_replay(episodes, size: int, frame_stack: int, action_dim: int, seed: int) -> Replay:

@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import argparse
 import copy
-import dataclasses
 import math
 import os
 import time
@@ -117,8 +116,6 @@ def frozen_representation(run_dir: Path, task_id: str, trained: bool):
     )
     shape, action_dim = probe.observation_space.shape, probe.action_space.shape[0]
     agent, frames = load_agent(run_dir, shape, action_dim, trained)
-    if cfg["algo"] == "smuco":  # one representation per state, whatever views it acted on
-        agent.cfg = dataclasses.replace(agent.cfg, act_views="center")
     return (lambda task, seed: FeatureEnv(task, seed, agent, cfg)), frames
 
 

@@ -316,6 +316,10 @@ def cmd_list(args: argparse.Namespace) -> int:
         entry = ALGORITHMS[name]
         print(f"{name} config keys:")
         show(entry.config, entry.presets)
+        if entry.readings:
+            print(f"{name} readings of the method (--set reading=NAME; each beside the defaults):")
+            for reading, values in entry.readings.items():
+                print(f"    {reading:28s} {settings(values) or '(the defaults)'}")
         if entry.task_overrides:
             print(f"{name} per-task settings (every preset):")
             for task, values in entry.task_overrides.items():

@@ -3,7 +3,8 @@
 Order of precedence, lowest first: the dataclass defaults (each paper's settings), the preset's
 loop settings (`TRAIN_PRESETS`), the algorithm's preset (`PRESETS`), the algorithm's per-task
 settings (`TASK_OVERRIDES`, under every preset), the algorithm's per-task settings under this
-preset alone (`AlgorithmEntry.preset_task_overrides`), `--frames`, `--set`. Each layer may set
+preset alone (`AlgorithmEntry.preset_task_overrides`), the named reading of the method that
+`--set reading=NAME` picks (`AlgorithmEntry.readings`), `--frames`, `--set`. Each layer may set
 loop keys (`TrainConfig`) and agent keys alike. The resolved config is frozen and never mutated
 afterwards.
 """
@@ -243,6 +244,10 @@ def check_preset_task_overrides(algo: str, entry: AlgorithmEntry) -> None:
                     )
 
 
+def _default_reading(entry: AlgorithmEntry) -> str:
+    return next(f.default for f in dataclasses.fields(entry.config) if f.name == "reading")
+
+
 def resolve(
     algo: str,
     task: str,
@@ -269,6 +274,14 @@ def resolve(
         entry.task_overrides.get(task, {}),
         entry.preset_task_overrides.get(preset, {}).get(task, {}),
     )
+    if entry.readings:
+        reading = overrides.get("reading", _default_reading(entry))
+        if reading not in entry.readings:
+            raise UserError(
+                f"--set reading={reading}: unknown reading of {algo}; valid readings: "
+                f"{', '.join(entry.readings)}"
+            )
+        layers += (entry.readings[reading],)
     for layer in layers:
         for key, value in layer.items():
             (train_values if key in train_types else agent_values)[key] = value

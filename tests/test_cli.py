@@ -97,6 +97,8 @@ def test_list_shows_algorithms_tasks_presets_and_keys(cli):
         "render_size = 100",
         "loop config keys",
         "frames = 500000",
+        "smuco readings of the method",
+        "drq                          target_encoder=True, critic_crops=2, target_crops=2",
     ):
         assert needle in text, needle
     # every field's docstring is printed under it

@@ -1,5 +1,6 @@
-"""The SMuCo agent: config checks, loss switches and gradient isolation, acting, state round
-trips, and smoke runs through the real CLI for every loss combination of Figure 5(a)."""
+"""The SMuCo agent: config checks, its named readings and scale-only presets, loss switches and
+gradient isolation, what SAC reads (views, crops, target encoder, one encoding), acting, state
+round trips, and smoke runs through the real CLI for every loss combination of Figure 5(a)."""
 
 import csv
 import itertools
@@ -10,7 +11,8 @@ import pytest
 import torch
 
 from algorithms.common.replay import Replay
-from algorithms.smuco import SMuCoAgent, SMuCoConfig
+from algorithms.smuco import PRESETS, READINGS, SMuCoAgent, SMuCoConfig
+from algorithms.smuco.agent import fixed_offsets
 from algorithms.smuco.model import ll_loss, rec_loss, tc_loss
 from harness.cli import main as cli_main
 from harness.config import resolve
@@ -76,7 +78,14 @@ def test_all_loss_terms_off_is_refused_naming_the_fields():
         ({"seq_len": 0}, "seq_len"),
         ({"view_generator": "blur"}, "view_generator"),
         ({"sac_input": "mode"}, "sac_input"),
-        ({"sac_views": "stored"}, "sac_views"),
+        ({"view_windows": "grid"}, "view_windows"),
+        ({"view_windows": "fixed", "view_generator": "rotate"}, "view_windows"),
+        ({"ll_inputs": "history"}, "ll_inputs"),
+        ({"reading": "best"}, "reading"),
+        ({"critic_crops": -1}, "critic_crops"),
+        ({"cross_view_alpha": -0.1}, "cross_view_alpha"),
+        ({"encoder_tau": 0.0}, "encoder_tau"),
+        ({"ll_weight": 0.0}, "ll_weight"),
         ({"discount": 1.5}, "discount"),
     ],
 )
@@ -92,13 +101,56 @@ def test_paper_defaults():
     assert cfg.use_rec and cfg.use_ll and cfg.use_tc and cfg.view_generator == "crop"
 
 
-def test_only_the_cpu_preset_lets_the_critic_train_the_encoders():
-    # Algorithm 1 (line 12) as the paper preset; Section 3's co-training reading on the cpu
-    # preset, where Eq. 8 alone does not give SAC a usable z (docs/smuco.md); a --set wins.
-    on = {p: resolve("smuco", TASK, 0, p).agent.critic_trains_encoder for p in ("paper", "cpu")}
-    assert on == {"paper": False, "cpu": True}
-    off = {"critic_trains_encoder": "false"}
-    assert not resolve("smuco", TASK, 0, "cpu", overrides=off).agent.critic_trains_encoder
+SCALE_KEYS = {
+    "render_size",
+    "view_size",
+    "num_views",
+    "seq_len",
+    "batch_size",
+    "latent_dim",
+    "encoder_fc_dim",
+    "num_filters",
+    "hidden_dim",
+    "prior_hidden_dim",
+    "seed_steps",
+}
+
+
+def test_presets_change_only_the_scale_and_readings_only_the_method():
+    assert all(set(values) <= SCALE_KEYS for values in PRESETS.values())
+    assert READINGS["default"] == {}
+    assert all(not set(values) & SCALE_KEYS for values in READINGS.values())
+
+
+@pytest.mark.parametrize("preset", ["paper", "cpu", "debug"])
+@pytest.mark.parametrize("name", list(READINGS))
+def test_a_reading_sets_its_choices_under_every_preset_and_a_set_wins(preset, name):
+    base = resolve("smuco", TASK, 0, preset).agent
+    cfg = resolve("smuco", TASK, 0, preset, overrides={"reading": name}).agent
+    assert cfg.reading == name and base.reading == "default"
+    changed = {
+        f: getattr(cfg, f)
+        for f in SMuCoConfig.__dataclass_fields__
+        if getattr(cfg, f) != getattr(base, f)
+    }
+    assert changed == READINGS[name] | {"reading": name} if name != "default" else changed == {}
+    # The critic trains the encoders in every reading but the literal one (Algorithm 1).
+    assert cfg.critic_trains_encoder == (name != "literal")
+    on_top = resolve(
+        "smuco", TASK, 0, preset, overrides={"reading": name, "critic_trains_encoder": "false"}
+    ).agent
+    assert not on_top.critic_trains_encoder and on_top.reading == name
+
+
+def test_an_unknown_reading_is_one_line_naming_the_valid_ones(tmp_path, capsys):
+    code = cli_main(
+        ["run", "--algo", "smuco", "--task", TASK, "--preset", "debug", "--out", str(tmp_path),
+         "--set", "reading=best"]
+    )  # fmt: skip
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and len(err.splitlines()) == 1
+    assert "reading=best" in err and all(name in err for name in READINGS)
+    assert not any(tmp_path.iterdir())
 
 
 # -- loss switches and gradient isolation
@@ -109,7 +161,7 @@ def test_each_switch_removes_its_term(use_rec, use_ll, use_tc):
     agent, replay = make_agent(use_rec=use_rec, use_ll=use_ll, use_tc=use_tc)
     model = agent.model
     views, action = sample(agent, replay)
-    metrics, _, _ = agent.update_representation(views, action)
+    metrics = agent.update_representation(views, action)
     on = {"rec_loss": use_rec, "ll_loss": use_ll, "tc_loss": use_tc}
     assert {k for k in on if on[k]} == {k for k in metrics if k in on}
     metrics = {k: float(v) for k, v in metrics.items()}  # 0-d tensors, as the loop reads them
@@ -141,69 +193,200 @@ def test_every_term_sends_gradient_to_every_encoder():
             assert any(g.abs().sum() > 0 for g in grads), f"{name} gives view {v} no gradient"
 
 
+def transitions(agent, replay):
+    """The N transitions SAC trains on in one update: obs, action, reward, discount, next."""
+    cfg = agent.cfg
+    batch = replay.sample_sequences(cfg.batch_size, cfg.seq_len)
+    obs = torch.as_tensor(batch["obs"])
+    rows, steps = agent.sac_steps(*batch["action"].shape[:2])
+    return (
+        obs[rows, steps],
+        torch.as_tensor(batch["action"])[rows, steps],
+        torch.as_tensor(batch["reward"])[rows, steps, None],
+        torch.as_tensor(batch["discount"])[rows, steps, None],
+        obs[rows, steps + 1],
+    )
+
+
 @pytest.mark.parametrize("critic_trains_encoder", [False, True])
 def test_critic_reaches_the_encoder_only_when_switched_on(critic_trains_encoder):
     agent, replay = make_agent(critic_trains_encoder=critic_trains_encoder)
     model = agent.model
-    views, action = sample(agent, replay)
-    _, post, z = agent.update_representation(views, action)
+    agent.update_representation(*sample(agent, replay))
     model.zero_grad(set_to_none=True)
-    pick = agent.sac_steps(*action.shape[:2])
-    h = z.detach()
-    reward = torch.rand(action.shape[:2])
-    discount = torch.ones(action.shape[:2])
     before = [p.clone() for p in agent.actor.parameters()]
-    agent.update_critic(
-        h[:, :-1][pick], action[pick], reward[pick], discount[pick], h[:, 1:][pick], views, pick
-    )
-    assert got_grad(agent.critic)
+    _, h = agent.update_critic(*transitions(agent, replay))
+    assert got_grad(agent.critic) and not h.requires_grad
     enc_ok = got_grad(model.encoders) if critic_trains_encoder else no_grad(model.encoders)
     assert enc_ok and no_grad(model.decoders) and no_grad(model.prior)
     assert no_grad(agent.actor)
     assert all(torch.equal(a, b) for a, b in zip(before, agent.actor.parameters()))
 
 
-def critic_input(agent, replay, monkeypatch):
-    """What SAC's critic was given by one update, and the batch of sequences it came from."""
-    seen = {}
-
-    def update_critic(h_obs, *rest):
-        seen["h"] = h_obs
-        return {}
-
-    monkeypatch.setattr(agent, "update_critic", update_critic)
-    monkeypatch.setattr(agent, "update_actor_and_temperature", lambda h: {})
-    state = replay.rng.bit_generator.state
-    agent.update(replay, 1)
-    replay.rng.bit_generator.state = state  # the same sequences again
-    return seen["h"], replay.sample_sequences(agent.cfg.batch_size, agent.cfg.seq_len)
-
-
-@pytest.mark.parametrize("sac_views", ["act", "train"])
-def test_sac_reads_the_representation_of_the_views_it_is_told_to(sac_views, monkeypatch):
-    """sac_views=act: SAC trains on the posterior of the centre views the agent acts on;
-    sac_views=train: on the posterior of Eq. 8's held random crops, which differ."""
-    agent, replay = make_agent(sac_views=sac_views, act_views="center", sac_input="mean")
-    h, batch = critic_input(agent, replay, monkeypatch)
-    obs = torch.as_tensor(batch["obs"])  # (B, T+1, cams, 3S, H, W)
+def test_sac_reads_the_posterior_of_the_acting_views_and_features_give_its_mean():
+    agent, replay = make_agent(sac_input="mean")
+    obs = transitions(agent, replay)[0]
+    z = agent.sac_features(obs, 0)
     with torch.no_grad():
-        post = agent.model.posterior(agent.acting_views(obs[:, :-1].flatten(0, 1)))
-    acted = post.mean.unflatten(0, obs.shape[:1] + (obs.shape[1] - 1,))
-    pick = agent.sac_steps(*batch["action"].shape[:2])
-    close = torch.allclose(h, acted[pick], atol=1e-6)
-    assert close if sac_views == "act" else not close
+        acted = agent.model.posterior(agent.acting_views(obs)).mean
+    torch.testing.assert_close(z, acted)
+    torch.testing.assert_close(agent.features(obs.numpy()), acted)
+    assert agent.features(obs.numpy()).shape == (obs.shape[0], agent.cfg.latent_dim)
 
 
-def test_features_are_the_z_sac_reads_on_the_acting_views(monkeypatch):
-    agent, replay = make_agent(sac_views="act", act_views="center", sac_input="mean")
-    h, batch = critic_input(agent, replay, monkeypatch)
-    b, steps = batch["obs"].shape[:2]
-    z = agent.features(batch["obs"].reshape(b * steps, *batch["obs"].shape[2:]))
-    assert z.shape == (b * steps, agent.cfg.latent_dim) and z.dtype == torch.float32
-    assert not z.requires_grad
-    torch.testing.assert_close(agent.features(batch["obs"][:, 0]), z.unflatten(0, (b, steps))[:, 0])
-    pick = agent.sac_steps(*batch["action"].shape[:2])
-    torch.testing.assert_close(h, z.unflatten(0, (b, steps))[pick], rtol=0, atol=1e-6)
+@pytest.mark.parametrize("crops", [1, 2, 3])
+def test_critic_crops_are_random_crops_stacked_crop_major(crops):
+    agent, replay = make_agent(sac_input="mean")
+    obs = transitions(agent, replay)[0]
+    views = agent.sac_views(obs, crops)
+    n, cfg = obs.shape[0], agent.cfg
+    assert views.shape == (crops * n, cfg.num_views, obs.shape[2], cfg.view_size, cfg.view_size)
+    # Each crop is a window of its own observation: found somewhere in that render.
+    room = cfg.render_size - cfg.view_size + 1
+    for c in range(crops):
+        for i in (0, n - 1):
+            view = views[c * n + i, 0]
+            found = any(
+                torch.equal(
+                    obs[i, 0, :, y : y + cfg.view_size, x : x + cfg.view_size].float(), view
+                )
+                for y in range(room)
+                for x in range(room)
+            )
+            assert found
+    if crops > 1:  # independent draws
+        assert not torch.equal(views[:n], views[n : 2 * n])
+
+
+def encoder_images(agent) -> dict[str, int]:
+    """Counts the images each call of view 0's online and target encoder sees."""
+    seen = {"online": 0, "target": 0}
+
+    def hook(name):
+        def count(module, args, out):
+            seen[name] += args[0].shape[0]
+
+        return count
+
+    agent.model.encoders[0].register_forward_hook(hook("online"))
+    if agent.target_encoders is not None:
+        agent.target_encoders[0].register_forward_hook(hook("target"))
+    return seen
+
+
+@pytest.mark.parametrize(
+    "overrides",
+    [
+        {},
+        {"critic_trains_encoder": False},
+        {"target_encoder": True, "critic_crops": 2, "target_crops": 3},
+        {"sac_transitions": "one", "critic_crops": 1},
+    ],
+)
+def test_an_update_encodes_each_view_once_per_use(overrides):
+    """Eq. 8's views, SAC's next views (K crops) and SAC's views (M crops) are each encoded
+    once: the critic's pass with gradient is also the actor's input."""
+    agent, replay = make_agent(**overrides)
+    cfg = agent.cfg
+    seen = encoder_images(agent)
+    agent.update(replay, 1)
+    b, t = cfg.batch_size, cfg.seq_len
+    n = b * t if cfg.sac_transitions == "all" else b
+    k, m = max(cfg.target_crops, 1), max(cfg.critic_crops, 1)
+    if cfg.target_encoder:
+        assert seen == {"online": b * (t + 1) + m * n, "target": k * n}
+    else:
+        assert seen == {"online": b * (t + 1) + (k + m) * n, "target": 0}
+
+
+def test_target_encoder_is_a_polyak_copy_that_the_target_reads():
+    agent, replay = make_agent(target_encoder=True, encoder_tau=0.25)
+    before = [p.clone() for p in agent.target_encoders.parameters()]
+    assert all(
+        torch.equal(a, b) for a, b in zip(before, agent.model.encoders.parameters(), strict=True)
+    )
+    calls = []
+    posterior = agent.model.posterior
+    agent.model.posterior = lambda views, encoders=None: (
+        calls.append(encoders) or posterior(views, encoders)
+    )
+    agent.update(replay, 1)
+    assert calls[0] is agent.target_encoders  # the TD target's next z
+    assert all(c is None for c in calls[1:])  # the critic's own z: the online encoders
+    assert all(p.grad is None and not p.requires_grad for p in agent.target_encoders.parameters())
+    for old, online, target in zip(
+        before, agent.model.encoders.parameters(), agent.target_encoders.parameters(), strict=True
+    ):
+        torch.testing.assert_close(target, old + 0.25 * (online - old))
+    assert any(not torch.equal(o, t) for o, t in zip(before, agent.model.encoders.parameters()))
+
+
+def test_td_target_averages_k_crops_and_the_loss_m_crops(monkeypatch):
+    agent, replay = make_agent(critic_crops=3, target_crops=2)
+    obs, action, reward, discount, next_obs = transitions(agent, replay)
+    n = obs.shape[0]
+    seen = {}
+    critic, target_critic = agent.critic.forward, agent.target_critic.forward
+
+    def record(name, forward):
+        def call(h, a):
+            seen[name] = h.shape[0]
+            return forward(h, a)
+
+        return call
+
+    monkeypatch.setattr(agent.critic, "forward", record("critic", critic))
+    monkeypatch.setattr(agent.target_critic, "forward", record("target", target_critic))
+    metrics, h = agent.update_critic(obs, action, reward, discount, next_obs)
+    assert seen == {"critic": 3 * n, "target": 2 * n} and h.shape == (n, agent.cfg.latent_dim)
+    assert torch.isfinite(metrics["critic_loss"])
+
+
+@pytest.mark.parametrize("num_views", [1, 2, 3, 5, 10])
+@pytest.mark.parametrize("render,view", [(40, 32), (76, 64), (20, 16)])
+def test_fixed_windows_lie_inside_the_image_and_differ(num_views, render, view):
+    offsets = fixed_offsets(num_views, render, view)
+    assert len(offsets) == num_views
+    assert all(0 <= y <= render - view and 0 <= x <= render - view for y, x in offsets)
+    if num_views == 1:
+        assert offsets == [((render - view) // 2, (render - view) // 2)]
+    else:
+        assert len(set(offsets)) == num_views
+
+
+def test_fixed_windows_train_and_act_on_the_same_views():
+    agent, replay = make_agent(view_windows="fixed", num_views=3)
+    batch = replay.sample_sequences(agent.cfg.batch_size, agent.cfg.seq_len)
+    obs = torch.as_tensor(batch["obs"])
+    views = agent.sequence_views(obs)
+    s = agent.cfg.view_size
+    for v, (top, left) in enumerate(fixed_offsets(3, agent.cfg.render_size, s)):
+        window = obs[:, :, 0, :, top : top + s, left : left + s].float()
+        torch.testing.assert_close(views[:, :, v], window, rtol=0, atol=0)
+    acted = agent.acting_views(obs[:, 0])
+    torch.testing.assert_close(acted, views[:, 0], rtol=0, atol=0)
+
+
+def test_transition_likelihood_reads_z_t_z_prev_and_the_action():
+    agent, replay = make_agent(ll_inputs="transition")
+    cfg = agent.cfg
+    fc = agent.model.decoders[0].fc[0]
+    assert fc.in_features == 2 * cfg.latent_dim + 1
+    metrics = agent.update_representation(*sample(agent, replay))
+    assert torch.isfinite(metrics["ll_loss"]) and got_grad(agent.model.prior)
+
+
+def test_cross_view_term_and_ll_weight_enter_eq_8_as_weighted_terms():
+    agent, replay = make_agent(cross_view_alpha=0.5, ll_weight=0.1)
+    torch.manual_seed(1)
+    metrics = agent.update_representation(*sample(agent, replay))
+    assert set(metrics) >= {"cross_view_loss", "ll_loss"} and "cross_view_loss" in agent.metrics
+    total = sum(float(metrics[k]) for k in ("rec_loss", "ll_loss", "tc_loss", "cross_view_loss"))
+    assert float(metrics["rep_loss"]) == pytest.approx(total, rel=1e-5)
+    plain, replay2 = make_agent(ll_weight=1.0)
+    torch.manual_seed(1)
+    unweighted = plain.update_representation(*sample(plain, replay2))
+    assert float(metrics["ll_loss"]) == pytest.approx(0.1 * float(unweighted["ll_loss"]), rel=1e-4)
 
 
 def test_actor_step_trains_only_actor_and_temperature():
@@ -225,8 +408,9 @@ def test_actor_step_trains_only_actor_and_temperature():
     [
         {},
         {"views_over_time": "fresh", "sac_transitions": "one", "sac_input": "mean"},
-        {"prior_expert": "standard_normal", "act_views": "center", "critic_trains_encoder": True},
+        {"prior_expert": "standard_normal", "critic_trains_encoder": False},
         {"view_generator": "grayscale", "learn_decoder_std": False},
+        *({"reading": name} for name in READINGS),
         {"view_generator": "rotate", "num_views": 1, "seq_len": 1},
         {"view_generator": "color_jitter", "num_views": 5, "seq_len": 6},
     ],
@@ -236,11 +420,11 @@ def test_update_returns_its_declared_metrics(overrides):
     for step in range(1, 3):
         metrics = agent.update(replay, step)
         assert set(metrics) == set(agent.metrics)
-        assert all(np.isfinite(v) for v in metrics.values())
+        assert all(torch.isfinite(torch.as_tensor(v)) for v in metrics.values())
 
 
 def test_act_shapes_bounds_and_deterministic_evaluation():
-    agent, replay = make_agent(act_views="center")
+    agent, replay = make_agent()
     obs = replay.sample_transitions(1)["obs"][0]
     for sample_ in (True, False):
         a = agent.act(obs, sample=sample_)
@@ -248,15 +432,19 @@ def test_act_shapes_bounds_and_deterministic_evaluation():
     np.testing.assert_array_equal(agent.act(obs, sample=False), agent.act(obs, sample=False))
 
 
-def test_state_dict_round_trip():
-    agent, replay = make_agent(act_views="center")
+@pytest.mark.parametrize("reading", ["default", "drq"])
+def test_state_dict_round_trip(reading):
+    agent, replay = make_agent(reading=reading)
     for step in range(1, 4):
         agent.update(replay, step)
-    clone, _ = make_agent(act_views="center")
+    clone, _ = make_agent(reading=reading)
     clone.load_state_dict(agent.state_dict())
     obs = replay.sample_transitions(1)["obs"][0]
     np.testing.assert_array_equal(agent.act(obs, sample=False), clone.act(obs, sample=False))
     assert clone.log_alpha.item() == agent.log_alpha.item()
+    if agent.target_encoders is not None:
+        for a, b in zip(agent.target_encoders.parameters(), clone.target_encoders.parameters()):
+            assert torch.equal(a, b)
     for name, opt in agent.optimizers.items():
         assert (
             clone.optimizers[name].state_dict()["state"].keys() == opt.state_dict()["state"].keys()

@@ -13,6 +13,7 @@ from algorithms.smuco.model import (
     SMuCoModel,
     ViewDecoder,
     ViewEncoder,
+    cross_view_loss,
     kl_normal,
     ll_loss,
     product_of_experts,
@@ -111,6 +112,23 @@ def test_gaussian_kl_matches_monte_carlo():
     assert kl_normal(q[:1], p[:1]).item() == pytest.approx(expect, rel=1e-6)
 
 
+def test_cross_view_term_on_a_hand_built_case():
+    """Two 1-d experts N(0, 1) and N(1, 1): the joint is N(0.5, 0.5), and the KL to either
+    expert is 0.5 (ln 2 + 0.75 - 1); their mean, per step, summed over 3 steps."""
+    view = experts([0.0, 1.0], [1.0, 1.0])  # (1, V, 1)
+    joint = product_of_experts(view, dim=1)  # (1, 1)
+    b, t = 2, 3
+    post = Gaussian(joint.mean.expand(b, t, 1), joint.var.expand(b, t, 1))
+    per_view = Gaussian(view.mean.expand(b, t, 2, 1), view.var.expand(b, t, 2, 1))
+    one = 0.5 * (math.log(2.0) + 0.75 - 1.0)
+    assert cross_view_loss(post, per_view).item() == pytest.approx(t * one, rel=1e-6)
+    # Views that agree still leave the joint sharper than each: V identical N(0, 1) experts.
+    same = Gaussian(torch.zeros(b, t, 4, 1), torch.ones(b, t, 4, 1))
+    fused = product_of_experts(same, dim=2)
+    expect = t * 0.5 * (math.log(4.0) + 0.25 - 1.0)
+    assert cross_view_loss(fused, same).item() == pytest.approx(expect, rel=1e-6)
+
+
 def test_loss_terms_on_hand_built_cases():
     unit = Gaussian(torch.zeros(2, 3, 4), torch.ones(2, 3, 4))
     assert rec_loss(unit, num_views=5).item() == 0.0
@@ -156,7 +174,7 @@ def tiny_model(num_views: int, prior_expert: bool = False, size: int = 16) -> SM
 @pytest.mark.parametrize("size", [16, 32, 37, 64, 84])
 def test_decoder_restores_every_view_size(size):
     enc = ViewEncoder((9, size, size), latent_dim=64, fc_dim=64, num_filters=32, min_var=1e-4)
-    dec = ViewDecoder((9, size, size), enc.sizes, latent_dim=64, num_filters=32)
+    dec = ViewDecoder((9, size, size), enc.sizes, input_dim=64, num_filters=32)
     out = enc(torch.rand(2, 9, size, size) * 255)
     assert out.mean.shape == out.var.shape == (2, 64) and (out.var > 0).all()
     assert dec(out.mean).shape == (2, 9, size, size)
@@ -166,7 +184,7 @@ def test_decoder_restores_every_view_size(size):
 def test_paper_architecture_at_64_px():
     """Appendix A.2: 2048 features after the convolutions and from the decoder's first layer."""
     enc = ViewEncoder((9, 64, 64), latent_dim=64, fc_dim=2048, num_filters=32, min_var=1e-4)
-    dec = ViewDecoder((9, 64, 64), enc.sizes, latent_dim=64, num_filters=32)
+    dec = ViewDecoder((9, 64, 64), enc.sizes, input_dim=64, num_filters=32)
     assert enc.sizes == [(64, 64), (32, 32), (16, 16), (8, 8)]
     assert enc.fc[1].in_features == 2048 and enc.fc[1].out_features == 2048
     assert dec.fc[0].out_features == 2048

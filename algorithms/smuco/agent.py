@@ -31,21 +31,27 @@ from algorithms.common.sac import (
     temperature_loss,
 )
 from algorithms.protocol import check_choice, check_positive
-from algorithms.smuco.model import Gaussian, SMuCoModel, ll_loss, rec_loss, tc_loss
+from algorithms.smuco.model import SMuCoModel, cross_view_loss, ll_loss, rec_loss, tc_loss
 
 VIEWS_OVER_TIME = ("held", "fresh")
-ACT_VIEWS = ("random", "center")
+VIEW_WINDOWS = ("random", "fixed")
 PRIOR_EXPERTS = ("none", "standard_normal")
 SAC_INPUTS = ("sample", "mean")
 SAC_TRANSITIONS = ("all", "one")
-SAC_VIEWS = ("act", "train")
+LL_INPUTS = ("z", "transition")
 
 
 @dataclass(frozen=True)
 class SMuCoConfig:
-    """Defaults: the SMuCo paper (Table 1, Appendix A.2, Section 4.1) where it gives a value;
-    every other field says where its value comes from."""
+    """Defaults: the SMuCo paper (Table 1, Appendix A.2, Section 4.1) where it gives a value,
+    and the `default` reading (READINGS) of what it leaves open; every other field says where
+    its value comes from."""
 
+    reading: str = "default"
+    """The named reading of the method (READINGS) whose settings `harness run --set
+    reading=NAME` applies above the preset and below the other --set keys. A label for the
+    record: each setting is in its own field, and a config built directly takes its fields
+    as given."""
     # -- views (Section 4.1, Figure 6)
     render_size: int = 76
     """Rendered image size in pixels. Our choice (docs/smuco.md): RAD's crop ratio
@@ -59,13 +65,15 @@ class SMuCoConfig:
     view_generator: str = "crop"
     """How views are made (Section 4.1: random crops on DMC; Figure 6d: grayscale, rotate,
     color_jitter). With several cameras view v uses camera v mod cams."""
+    view_windows: str = "random"
+    """Our choice, docs/smuco.md: 'random' crops each view's window at random (Section 4.1)
+    and acts on the centre windows; 'fixed' gives view v one window for ever (V windows
+    around the centre, `fixed_offsets`), for training and acting alike, so no decoder needs
+    a crop offset from z and acting fuses the views Eq. 8 trains on. 'fixed' needs
+    view_generator='crop'."""
     views_over_time: str = "held"
     """Our choice, docs/smuco.md: 'held' draws each view's transform once per sequence (a
     view is a virtual camera); 'fresh' draws it anew at every step."""
-    act_views: str = "center"
-    """Our choice, docs/smuco.md: views when acting and evaluating. 'center' uses the centre
-    window of camera v mod cams for every view (as RAD evaluates on the centre crop);
-    'random' uses the training generator, drawn anew at every step."""
     frame_stack: int = 3
     """Frames stacked per view. Our choice: the paper does not say; 3 as RAD and DrQ, whose
     DMC settings the paper follows."""
@@ -78,6 +86,13 @@ class SMuCoConfig:
     """Whether L_LL (Eq. 10) is in the loss of Eq. 8."""
     use_tc: bool = True
     """Whether L_TC (Eq. 11) is in the loss of Eq. 8."""
+    ll_weight: float = 1.0
+    """Weight of L_LL in Eq. 8. Our choice: 1, as Eq. 8 writes it; below 1 it gives the KL
+    terms more say against the pixels' (docs/smuco.md)."""
+    ll_inputs: str = "z"
+    """Our choice, docs/smuco.md: what the likelihood q_psi^v reads. 'z' reads z_t alone;
+    'transition' reads (z_t, z_{t-1}, a_{t-1}), as Theorem 3.1 writes
+    q_psi^v(o_t^v | z_t, z_{t-1}, a_{t-1})."""
     learn_decoder_std: bool = True
     """Our choice, docs/smuco.md: each view's likelihood standard deviation is part of psi,
     fitted to this batch in closed form (sigma^2 = the view's mean squared error, a
@@ -86,6 +101,10 @@ class SMuCoConfig:
     """The fixed likelihood standard deviation per pixel (on x/255 - 0.5) when
     learn_decoder_std is False. Our choice: the paper assumes Gaussians (Lemma A.3) without
     a value."""
+    cross_view_alpha: float = 0.0
+    """alpha of MVTCAE's cross-view term, alpha/V sum_v KL(q(z_t | o_t) || q^v(z_t | o_t^v))
+    over steps 1..T, added to Eq. 8 (Hwang et al., 2021; docs/smuco.md). 0, Eq. 8 as the
+    paper writes it; MVTCAE also scales its other terms by alpha, which this does not."""
     min_var: float = 1e-4
     """Floor on every variance of encoder experts and prior. Our choice."""
     prior_expert: str = "none"
@@ -105,7 +124,8 @@ class SMuCoConfig:
     critic."""
     # -- optimisation (Table 1)
     batch_size: int = 256
-    """Sequences per update (Table 1)."""
+    """Sequences per update (Table 1). SAC trains on the B T transitions of these sequences
+    with sac_transitions='all' (docs/smuco.md)."""
     lr: float = 1e-3
     """Adam learning rate of every network and the temperature (Table 1)."""
     discount: float = 0.99
@@ -125,14 +145,24 @@ class SMuCoConfig:
     sac_transitions: str = "all"
     """Our choice, docs/smuco.md: 'all' trains SAC on every transition of the B sampled
     sequences (B * T); 'one' on one transition drawn from each sequence (B, whatever T)."""
-    sac_views: str = "act"
-    """Our choice, docs/smuco.md: the views whose representation SAC trains on. 'act': the
-    views the agent acts with (act_views), as Algorithm 1 (lines 9-10) stores the z it acted
-    on; 'train': the views of Eq. 8's update (held random crops), the same z as line 12's."""
-    critic_trains_encoder: bool = False
-    """Whether the critic's gradient also trains the encoders. Algorithm 1 trains the
-    encoder on Eq. 8 only (line 12) and the Q networks on L_Q (line 13), so False here; the
-    `cpu` preset sets True, Section 3's co-training reading (docs/smuco.md)."""
+    critic_trains_encoder: bool = True
+    """Whether the critic's gradient also trains the encoders: Section 3's co-training
+    reading (docs/smuco.md), the `default` reading. Algorithm 1 read literally trains the
+    encoder on Eq. 8 only (line 12): the `literal` reading, False."""
+    target_encoder: bool = False
+    """Whether the target critic reads z from a Polyak copy of the encoders (DrQ's and
+    SAC-AE's target encoder) instead of the online ones. Our choice, docs/smuco.md:
+    Algorithm 1 has target Q networks only."""
+    encoder_tau: float = 0.01
+    """Soft update rate of the target encoders, every update (DrQ's tau, Kostrikov et al.,
+    2020), when target_encoder is True."""
+    critic_crops: int = 0
+    """M: the critic's loss is averaged over M random crops of each observation's render per
+    view (DrQ's Eq. 4; a crop of the render is DrQ's shift by up to (render - view) / 2 px).
+    0: the acting views, not augmented."""
+    target_crops: int = 0
+    """K: the TD target is averaged over K random crops of the next observation (DrQ's
+    Eq. 3). 0: the acting views, not augmented."""
     # -- replay and loop
     replay_capacity: int = 100_000
     """Transitions kept in the replay. Our choice: as RAD and DrQ."""
@@ -159,6 +189,7 @@ class SMuCoConfig:
             "lr",
             "init_temperature",
             "critic_tau",
+            "ll_weight",
             "replay_capacity",
         )
         if not (self.use_rec or self.use_ll or self.use_tc):
@@ -171,26 +202,51 @@ class SMuCoConfig:
             )
         if not 0.0 < self.discount <= 1.0:
             raise ValueError(f"discount={self.discount} must lie in (0, 1]")
-        if not 0.0 < self.critic_tau <= 1.0:
-            raise ValueError(f"critic_tau={self.critic_tau} must lie in (0, 1]")
-        if self.seed_steps < 0:
-            raise ValueError(f"seed_steps={self.seed_steps} must be >= 0")
+        for name in ("critic_tau", "encoder_tau"):
+            if not 0.0 < getattr(self, name) <= 1.0:
+                raise ValueError(f"{name}={getattr(self, name)} must lie in (0, 1]")
+        for name in ("seed_steps", "critic_crops", "target_crops", "cross_view_alpha"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"{name}={getattr(self, name)} must be >= 0")
+        check_choice(self, "reading", tuple(READINGS))
         check_choice(self, "view_generator", VIEW_GENERATORS)
+        check_choice(self, "view_windows", VIEW_WINDOWS)
         check_choice(self, "views_over_time", VIEWS_OVER_TIME)
-        check_choice(self, "act_views", ACT_VIEWS)
         check_choice(self, "prior_expert", PRIOR_EXPERTS)
         check_choice(self, "sac_input", SAC_INPUTS)
         check_choice(self, "sac_transitions", SAC_TRANSITIONS)
-        check_choice(self, "sac_views", SAC_VIEWS)
+        check_choice(self, "ll_inputs", LL_INPUTS)
+        if self.view_windows == "fixed" and self.view_generator != "crop":
+            raise ValueError(
+                f"view_windows='fixed' places crop windows; view_generator="
+                f"{self.view_generator!r} transforms the centre window (use view_generator=crop)"
+            )
 
 
-# Presets: the paper's settings are the defaults. `cpu` keeps the paper's networks and
-# shrinks views, V, T and batch so that 50k frames of cartpole-swingup took 18-20 minutes
-# on one CPU thread of the first development machine, with sac_views=train and no critic
-# gradient into the encoders; the critic's gradient adds 30-50% per update (measured,
-# docs/benchmarks.md), and a 300k-frame run takes hours. `cpu` lets the critic train the
-# encoders (Section 3's co-training reading, docs/smuco.md): at its scale SAC does not learn
-# from z shaped by Eq. 8 alone. `debug` shrinks every network and finishes in seconds.
+# The readings of the method: each names the settings where it departs from `default`
+# (the dataclass's defaults); `harness run --set reading=NAME` applies them, and any other
+# --set goes on top. docs/smuco.md argues each; a preset changes only the scale.
+READINGS: dict[str, dict] = {
+    # Section 3's co-training: the critic's gradient trains the encoders, no target encoder,
+    # SAC on the centre views the agent acts on, Eq. 8 as written.
+    "default": {},
+    # Algorithm 1 read literally: the encoders learn from Eq. 8 alone (line 12).
+    "literal": {"critic_trains_encoder": False},
+    # DrQ's stabilisers on SAC's side: a target encoder and K = M = 2 crops (Eq. 3-4).
+    "drq": {"target_encoder": True, "critic_crops": 2, "target_crops": 2},
+    # Fixed windows, one per view: nothing view-specific but the window for z to carry.
+    "fixed_views": {"view_windows": "fixed"},
+    # MVTCAE's cross-view term at alpha = 0.5.
+    "mvtcae": {"cross_view_alpha": 0.5},
+    # Theorem 3.1's likelihood q_psi^v(o_t^v | z_t, z_{t-1}, a_{t-1}).
+    "transition_ll": {"ll_inputs": "transition"},
+}
+
+
+# Presets change only the scale (views, V, T, batch, networks, seed steps); the method is
+# the reading's. `cpu` keeps the paper's networks and shrinks views, V, T and batch so that
+# a 100k-frame run of cartpole-swingup takes about 70 minutes on one core (docs/validation.md).
+# `debug` shrinks every network and finishes in seconds.
 PRESETS: dict[str, dict] = {
     "paper": {},
     "cpu": {
@@ -200,7 +256,6 @@ PRESETS: dict[str, dict] = {
         "seq_len": 2,
         "batch_size": 32,
         "seed_steps": 250,
-        "critic_trains_encoder": True,
     },
     "debug": {
         "render_size": 20,
@@ -219,6 +274,23 @@ PRESETS: dict[str, dict] = {
 TASK_OVERRIDES: dict[str, dict] = {}
 
 
+def fixed_offsets(num_views: int, render_size: int, view_size: int) -> list[tuple[int, int]]:
+    """(top, left) of each view's window with view_windows='fixed': V points evenly spaced
+    on the circle of radius (render - view) / 2 around the centre window, the first to its
+    right; V = 1 is the centre window. Every window lies inside the image."""
+    room = render_size - view_size
+    centre, radius = room / 2, room / 2
+    if num_views == 1:
+        return [(room // 2, room // 2)]
+    out = []
+    for v in range(num_views):
+        angle = 2 * math.pi * v / num_views
+        top = round(centre - radius * math.sin(angle))
+        left = round(centre + radius * math.cos(angle))
+        out.append((min(max(top, 0), room), min(max(left, 0), room)))
+    return out
+
+
 class SMuCoAgent:
     def __init__(
         self, cfg: SMuCoConfig, obs_shape: tuple[int, ...], action_dim: int, device: torch.device
@@ -227,6 +299,7 @@ class SMuCoAgent:
         self.cfg = cfg
         self.device = device
         channels = obs_shape[1]
+        transition_ll = cfg.ll_inputs == "transition"
         self.model = SMuCoModel(
             (channels, cfg.view_size, cfg.view_size),
             cfg.num_views,
@@ -237,7 +310,12 @@ class SMuCoAgent:
             prior_hidden_dim=cfg.prior_hidden_dim,
             min_var=cfg.min_var,
             prior_expert=cfg.prior_expert == "standard_normal",
+            decoder_input_dim=2 * cfg.latent_dim + action_dim if transition_ll else None,
         ).to(device)
+        # The target critic's encoders: a Polyak copy, or the online ones (Algorithm 1).
+        self.target_encoders = (
+            copy.deepcopy(self.model.encoders).requires_grad_(False) if cfg.target_encoder else None
+        )
         self.actor = Actor(
             cfg.latent_dim, action_dim, cfg.hidden_dim, (cfg.log_std_min, cfg.log_std_max)
         ).to(device)
@@ -247,6 +325,7 @@ class SMuCoAgent:
             math.log(cfg.init_temperature), device=device, requires_grad=True
         )
         self.target_entropy = -float(action_dim)
+        self.windows = fixed_offsets(cfg.num_views, cfg.render_size, cfg.view_size)
 
         self.model_opt = torch.optim.Adam(self.model.parameters(), lr=cfg.lr)
         critic_params = list(self.critic.parameters())
@@ -263,7 +342,12 @@ class SMuCoAgent:
         }
         terms = [
             name
-            for name, on in (("rec", cfg.use_rec), ("ll", cfg.use_ll), ("tc", cfg.use_tc))
+            for name, on in (
+                ("rec", cfg.use_rec),
+                ("ll", cfg.use_ll),
+                ("tc", cfg.use_tc),
+                ("cross_view", cfg.cross_view_alpha > 0),
+            )
             if on
         ]
         self.metrics: tuple[str, ...] = (
@@ -286,10 +370,13 @@ class SMuCoAgent:
 
     # -- views
     def sequence_views(self, obs: torch.Tensor) -> torch.Tensor:
-        """V views of every step: (B, T+1, cams, 3S, H, W) uint8 -> (B, T+1, V, 3S, s, s)."""
+        """V views of every step for Eq. 8: (B, T+1, cams, 3S, H, W) uint8 ->
+        (B, T+1, V, 3S, s, s) float."""
         cfg = self.cfg
         assert obs.ndim == 6, f"obs: expected (B, T+1, cams, 3S, H, W), got {tuple(obs.shape)}"
         b, steps, cams, c, h, w = obs.shape
+        if cfg.view_windows == "fixed":
+            return self.acting_views(obs.flatten(0, 1)).unflatten(0, (b, steps))
         if cfg.views_over_time == "fresh":
             views = make_views(
                 obs.reshape(b * steps, cams, c, h, w),
@@ -305,14 +392,39 @@ class SMuCoAgent:
         return views.transpose(1, 2)
 
     def acting_views(self, obs: torch.Tensor) -> torch.Tensor:
-        """V views of observations as the agent acts on them: (N, cams, 3S, H, W) uint8 ->
-        (N, V, 3S, s, s); random ones are drawn anew for every observation."""
+        """The V views the agent acts with: (N, cams, 3S, H, W) uint8 -> (N, V, 3S, s, s)
+        float. View v is camera v mod cams through the centre window, or through its fixed
+        window with view_windows='fixed'. One state has one representation."""
         cfg = self.cfg
         assert obs.ndim == 5, f"obs: expected (N, cams, 3S, H, W), got {tuple(obs.shape)}"
-        if cfg.act_views == "random":
-            return make_views(obs, cfg.num_views, cfg.view_generator, cfg.view_size)
         cams = torch.arange(cfg.num_views, device=obs.device) % obs.shape[1]
-        return center_crop(obs[:, cams].float(), cfg.view_size)
+        if cfg.view_windows == "random":
+            return center_crop(obs[:, cams].float(), cfg.view_size)
+        s = cfg.view_size
+        windows = [
+            obs[:, cam, :, top : top + s, left : left + s]
+            for cam, (top, left) in zip(cams.tolist(), self.windows, strict=True)
+        ]
+        return torch.stack(windows, 1).float()
+
+    def sac_views(self, obs: torch.Tensor, crops: int) -> torch.Tensor:
+        """The views of the z SAC reads: the acting views when crops is 0, else `crops`
+        random crops of each observation per view (DrQ's augmentation), stacked crop-major:
+        (N, cams, 3S, H, W) -> (max(crops, 1) N, V, 3S, s, s)."""
+        cfg = self.cfg
+        if crops == 0:
+            return self.acting_views(obs)
+        copies = obs.repeat(crops, *([1] * (obs.ndim - 1)))
+        return make_views(copies, cfg.num_views, "crop", cfg.view_size)
+
+    def sac_features(
+        self, obs: torch.Tensor, crops: int, encoders: torch.nn.ModuleList | None = None
+    ) -> torch.Tensor:
+        """The z SAC reads for observations (N, cams, 3S, H, W) uint8: a sample of the joint
+        posterior of their `sac_views` (or its mean, sac_input='mean'), (max(crops, 1) N, D),
+        through `encoders` (the target copy) or the online encoders."""
+        post = self.model.posterior(self.sac_views(obs, crops), encoders)
+        return post.rsample() if self.cfg.sac_input == "sample" else post.mean
 
     # -- acting
     @torch.no_grad()
@@ -325,42 +437,38 @@ class SMuCoAgent:
 
     @torch.no_grad()
     def features(self, obs: np.ndarray) -> torch.Tensor:
-        """z: the mean of the joint posterior on the views the agent acts with (act_views),
-        (B, latent_dim). SAC reads this z when evaluating, and trains on it with
-        sac_views='act' and sac_input='mean' (on samples of this posterior with 'sample').
-        With act_views='random' the views, and so z, are drawn anew at every call."""
+        """z: the mean of the joint posterior on the views the agent acts with, (B,
+        latent_dim). SAC reads this z when evaluating, and trains on it with sac_input='mean'
+        and no crops (on samples of this posterior with 'sample')."""
         x = torch.as_tensor(obs, device=self.device)
         return self.model.posterior(self.acting_views(x)).mean
 
     # -- learning
-    def update(self, replay: Replay, step: int) -> dict[str, float]:
+    def update(self, replay: Replay, step: int) -> dict[str, torch.Tensor]:
         cfg = self.cfg
         batch = replay.sample_sequences(cfg.batch_size, cfg.seq_len, self.device)
-        obs = torch.as_tensor(batch["obs"], device=self.device)
+        obs = torch.as_tensor(batch["obs"], device=self.device)  # (B, T+1, cams, 3S, H, W)
         action = torch.as_tensor(batch["action"], device=self.device)  # (B, T, A)
         reward = torch.as_tensor(batch["reward"], device=self.device)  # (B, T)
         discount = torch.as_tensor(batch["discount"], device=self.device)  # (B, T)
-        views = self.sequence_views(obs)  # (B, T+1, V, 3S, s, s)
 
         # Algorithm 1, line 12: the encoder, decoders and prior on Eq. 8.
-        metrics, post, z = self.update_representation(views, action)
-        # SAC reads the representations of this update's sequences, recomputed from the
-        # replay's frames by the current encoder (Algorithm 1 stores z; docs/smuco.md): of
-        # the views the agent acts with, or of the training views just used.
-        if cfg.sac_views == "act":
-            b, steps = obs.shape[:2]
-            views = self.acting_views(obs.flatten(0, 1)).unflatten(0, (b, steps))
-            with torch.no_grad():
-                post = self.model.posterior(views.flatten(0, 1)).unflatten(0, (b, steps))
-                z = post.rsample() if cfg.sac_input == "sample" else post.mean
-        h = z if cfg.sac_input == "sample" else post.mean  # (B, T+1, D)
-        pick = self.sac_steps(action.shape[0], action.shape[1])
-        transitions = (h[:, :-1], action, reward, discount, h[:, 1:])
-        h_obs, act, rew, disc, h_next = (x[pick].detach() for x in transitions)
-        # Algorithm 1, lines 13-15.
-        metrics |= self.update_critic(h_obs, act, rew, disc, h_next, views, pick)
+        metrics = self.update_representation(self.sequence_views(obs), action)
+        # Lines 13-15 on transitions of the same sequences, their z recomputed from the
+        # replay's frames by the encoder just updated (Algorithm 1 stores z; docs/smuco.md).
+        rows, steps = self.sac_steps(*action.shape[:2])
+        critic_metrics, h_obs = self.update_critic(
+            obs[rows, steps],
+            action[rows, steps],
+            reward[rows, steps, None],
+            discount[rows, steps, None],
+            obs[rows, steps + 1],
+        )
+        metrics |= critic_metrics
         metrics |= self.update_actor_and_temperature(h_obs)
         soft_update(self.critic, self.target_critic, cfg.critic_tau)
+        if self.target_encoders is not None:
+            soft_update(self.model.encoders, self.target_encoders, cfg.encoder_tau)
         return metrics
 
     def sac_steps(self, b: int, t: int) -> tuple[torch.Tensor, torch.Tensor]:
@@ -373,27 +481,35 @@ class SMuCoAgent:
 
     def update_representation(
         self, views: torch.Tensor, action: torch.Tensor
-    ) -> tuple[dict[str, float], Gaussian, torch.Tensor]:
-        """One step on L = L_REC + L_LL + L_TC (Eq. 8), the terms switched on only.
-
-        Returns the metrics, the joint posteriors of steps 0..T and their samples, both
-        (B, T+1, D) and still attached to the graph of this step.
-        """
+    ) -> dict[str, torch.Tensor]:
+        """One step on L = L_REC + ll_weight L_LL + L_TC (Eq. 8), the terms switched on,
+        plus alpha times MVTCAE's cross-view term when cross_view_alpha > 0. views:
+        (B, T+1, V, 3S, s, s); action: (B, T, A)."""
         cfg, model = self.cfg, self.model
         b, steps = views.shape[:2]
-        post = model.posterior(views.flatten(0, 1)).unflatten(0, (b, steps))
+        experts = model.experts(views.flatten(0, 1))
+        post = model.fuse(experts).unflatten(0, (b, steps))
         z = post.rsample()  # (B, T+1, D): reparameterized samples of q(z_t | o_t)
         terms: dict[str, torch.Tensor] = {}
         if cfg.use_rec:  # Eq. 9, on the posteriors of steps 0..T-1
             terms["rec_loss"] = rec_loss(post[:, :-1], cfg.num_views)
         if cfg.use_ll:  # Eq. 10, on steps 1..T
-            recon = model.decode(z[:, 1:].flatten(0, 1)).unflatten(0, (b, steps - 1))
+            inputs = z[:, 1:]
+            if cfg.ll_inputs == "transition":  # Theorem 3.1's q_psi(o_t | z_t, z_{t-1}, a_{t-1})
+                inputs = torch.cat([z[:, 1:], z[:, :-1], action], -1)
+            recon = model.decode(inputs.flatten(0, 1)).unflatten(0, (b, steps - 1))
             target = views[:, 1:] / 255.0 - 0.5
             std = None if cfg.learn_decoder_std else cfg.decoder_std
-            terms["ll_loss"], sigma = ll_loss(recon, target, std)
+            nll, sigma = ll_loss(recon, target, std)
+            terms["ll_loss"] = cfg.ll_weight * nll
         if cfg.use_tc:  # Eq. 11, on steps 1..T
             prior = model.prior(z[:, :-1], action)
             terms["tc_loss"] = tc_loss(post[:, 1:], prior)
+        if cfg.cross_view_alpha > 0:  # MVTCAE's cross-view term, on steps 1..T
+            experts = experts.unflatten(0, (b, steps))
+            terms["cross_view_loss"] = cfg.cross_view_alpha * cross_view_loss(
+                post[:, 1:], experts[:, 1:]
+            )
         loss = sum(terms.values())
         self.model_opt.zero_grad(set_to_none=True)
         loss.backward()
@@ -403,40 +519,46 @@ class SMuCoAgent:
         metrics["post_std"] = post.var.sqrt().mean().detach()
         if cfg.use_ll:
             metrics["decoder_std"] = sigma.mean().detach()
-        return metrics, post, z
+        return metrics
 
     def update_critic(
         self,
-        h_obs: torch.Tensor,
+        obs: torch.Tensor,
         action: torch.Tensor,
         reward: torch.Tensor,
         discount: torch.Tensor,
-        h_next: torch.Tensor,
-        views: torch.Tensor,
-        pick: tuple[torch.Tensor, torch.Tensor],
-    ) -> dict[str, float]:
-        """Algorithm 1, line 13: the clipped double-Q TD loss on (z_t, a_t, r_t, z_{t+1})."""
+        next_obs: torch.Tensor,
+    ) -> tuple[dict[str, torch.Tensor], torch.Tensor]:
+        """Algorithm 1, line 13: the clipped double-Q TD loss on (z_t, a_t, r_t, z_{t+1}) of N
+        transitions (obs, next_obs: (N, cams, 3S, H, W) uint8; action (N, A); reward and
+        discount (N, 1)), the target averaged over K crops of next_obs and the loss over M
+        crops of obs (DrQ's Eq. 3-4; K = M = 1 on the acting views). z_t is encoded once,
+        with the critic's gradient into the encoders when critic_trains_encoder. Returns the
+        metrics and the detached z_t of the first crop, for the actor."""
         cfg = self.cfg
+        k, m = max(cfg.target_crops, 1), max(cfg.critic_crops, 1)
         with torch.no_grad():
+            h_next = self.sac_features(next_obs, cfg.target_crops, self.target_encoders)
             next_action, log_pi, _ = self.actor.sample(h_next)
             q1, q2 = self.target_critic(h_next, next_action)
-            next_v = soft_value(q1, q2, log_pi, self.alpha)
-            target_q = td_target(reward[:, None], discount[:, None], cfg.discount, next_v)
-        if cfg.critic_trains_encoder:  # re-encode with gradient, after the encoder's step
-            post = self.model.posterior(views[pick[0], pick[1]])
-            h_obs = post.rsample() if cfg.sac_input == "sample" else post.mean
-        q1, q2 = self.critic(h_obs, action)
-        loss = critic_loss(q1, q2, target_q)
+            next_v = soft_value(q1, q2, log_pi, self.alpha).view(k, -1, 1).mean(0)
+            target_q = td_target(reward, discount, cfg.discount, next_v)
+        with torch.set_grad_enabled(cfg.critic_trains_encoder):
+            h_obs = self.sac_features(obs, cfg.critic_crops)  # (M N, D)
+        q1, q2 = self.critic(h_obs, action.repeat(m, 1))
+        # The mean squared error over the M N rows is the mean of the M crops' losses.
+        loss = critic_loss(q1, q2, target_q.repeat(m, 1))
         self.critic_opt.zero_grad(set_to_none=True)
         loss.backward()
         self.critic_opt.step()
-        return {
+        metrics = {
             "critic_loss": loss.detach(),
             "q": q1.mean().detach(),
             "target_q": target_q.mean().detach(),
         }
+        return metrics, h_obs[: obs.shape[0]].detach()
 
-    def update_actor_and_temperature(self, h_obs: torch.Tensor) -> dict[str, float]:
+    def update_actor_and_temperature(self, h_obs: torch.Tensor) -> dict[str, torch.Tensor]:
         """Algorithm 1, line 14, and SAC's temperature step toward entropy -|A|. The actor
         reads detached z: neither encoder nor critic is trained here."""
         action, log_pi, _ = self.actor.sample(h_obs)
@@ -459,7 +581,7 @@ class SMuCoAgent:
 
     # -- checkpoints
     def state_dict(self) -> dict:
-        return {
+        state = {
             "model": self.model.state_dict(),
             "actor": self.actor.state_dict(),
             "critic": self.critic.state_dict(),
@@ -467,12 +589,17 @@ class SMuCoAgent:
             "log_alpha": self.log_alpha.detach().clone(),
             "optimizers": {name: opt.state_dict() for name, opt in self.optimizers.items()},
         }
+        if self.target_encoders is not None:
+            state["target_encoders"] = self.target_encoders.state_dict()
+        return state
 
     def load_state_dict(self, state: dict) -> None:
         self.model.load_state_dict(state["model"])
         self.actor.load_state_dict(state["actor"])
         self.critic.load_state_dict(state["critic"])
         self.target_critic.load_state_dict(state["target_critic"])
+        if self.target_encoders is not None:
+            self.target_encoders.load_state_dict(state["target_encoders"])
         with torch.no_grad():
             self.log_alpha.copy_(state["log_alpha"])
         for name, opt in self.optimizers.items():

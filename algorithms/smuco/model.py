@@ -111,7 +111,8 @@ class ViewEncoder(nn.Module):
 
 
 class ViewDecoder(nn.Module):
-    """One view's likelihood mean: z (N, D) -> images (N, C, s, s) on the scale x/255 - 0.5.
+    """One view's likelihood mean: z (N, input_dim) -> images (N, C, s, s) on the scale
+    x/255 - 0.5 (input_dim: z_t's D, or more when the likelihood also reads z_{t-1}, a_{t-1}).
 
     Appendix A.2: a fully connected layer, then three 3x3 transposed convolutions (stride 2,
     padding 1; 32 channels, the last one giving the view's channels). The fully connected
@@ -124,7 +125,7 @@ class ViewDecoder(nn.Module):
         self,
         view_shape: tuple[int, int, int],
         sizes: list[tuple[int, int]],
-        latent_dim: int,
+        input_dim: int,
         num_filters: int,
     ) -> None:
         super().__init__()
@@ -132,7 +133,7 @@ class ViewDecoder(nn.Module):
         self.grid = sizes[-1]
         self.out_sizes = sizes[-2::-1]  # the sizes to restore, last convolution first
         self.fc = nn.Sequential(
-            nn.Linear(latent_dim, num_filters * self.grid[0] * self.grid[1]), nn.ReLU()
+            nn.Linear(input_dim, num_filters * self.grid[0] * self.grid[1]), nn.ReLU()
         )
         out_channels = [num_filters] * (CONV_LAYERS - 1) + [view_shape[0]]
         self.deconvs = nn.ModuleList(
@@ -180,6 +181,7 @@ class SMuCoModel(nn.Module):
         prior_hidden_dim: int,
         min_var: float,
         prior_expert: bool,
+        decoder_input_dim: int | None = None,
     ) -> None:
         super().__init__()
         self.view_shape = view_shape
@@ -191,24 +193,30 @@ class SMuCoModel(nn.Module):
         )
         sizes = self.encoders[0].sizes
         self.decoders = nn.ModuleList(
-            ViewDecoder(view_shape, sizes, latent_dim, num_filters) for _ in range(num_views)
+            ViewDecoder(view_shape, sizes, decoder_input_dim or latent_dim, num_filters)
+            for _ in range(num_views)
         )
         self.prior = LatentPrior(latent_dim, action_dim, prior_hidden_dim, min_var)
 
-    def experts(self, views: torch.Tensor) -> Gaussian:
-        """Each view through its own encoder: (N, V, C, s, s) -> Gaussian (N, V, D)."""
+    def experts(self, views: torch.Tensor, encoders: nn.ModuleList | None = None) -> Gaussian:
+        """Each view through its own encoder: (N, V, C, s, s) -> Gaussian (N, V, D).
+        `encoders`: another set of V encoders (a target copy); default the model's own."""
         assert views.shape[1:] == (self.num_views, *self.view_shape), (
             f"views: expected (N, {self.num_views}, {', '.join(map(str, self.view_shape))}), "
             f"got {tuple(views.shape)}"
         )
-        per_view = [enc(views[:, v]) for v, enc in enumerate(self.encoders)]
+        encoders = self.encoders if encoders is None else encoders
+        per_view = [enc(views[:, v]) for v, enc in enumerate(encoders)]
         return Gaussian(
             torch.stack([g.mean for g in per_view], 1), torch.stack([g.var for g in per_view], 1)
         )
 
-    def posterior(self, views: torch.Tensor) -> Gaussian:
+    def posterior(self, views: torch.Tensor, encoders: nn.ModuleList | None = None) -> Gaussian:
         """The joint posterior of z given all V views (Figure 3): Gaussian (N, D)."""
-        experts = self.experts(views)
+        return self.fuse(self.experts(views, encoders))
+
+    def fuse(self, experts: Gaussian) -> Gaussian:
+        """The V view experts (N, V, D) fused into the joint posterior (N, D)."""
         if self.prior_expert:  # MVAE's convention: N(0, I) joins the product as one more expert
             unit = standard_normal_like(experts.mean[:, :1])
             experts = Gaussian(
@@ -217,7 +225,8 @@ class SMuCoModel(nn.Module):
         return product_of_experts(experts, dim=1)
 
     def decode(self, z: torch.Tensor) -> torch.Tensor:
-        """Every view's likelihood mean from z: (N, D) -> (N, V, C, s, s)."""
+        """Every view's likelihood mean from the decoders' input: (N, input_dim) ->
+        (N, V, C, s, s)."""
         return torch.stack([dec(z) for dec in self.decoders], 1)
 
 
@@ -277,3 +286,18 @@ def tc_loss(post: Gaussian, prior: Gaussian) -> torch.Tensor:
         f"{tuple(prior.mean.shape)}"
     )
     return kl_normal(post, prior).sum(1).mean()
+
+
+def cross_view_loss(post: Gaussian, experts: Gaussian) -> torch.Tensor:
+    """MVTCAE's cross-view term (Hwang et al., 2021), unweighted:
+    sum_t 1/V sum_v KL(q(z_t | o_t^{1:V}) || q^v(z_t | o_t^v)), the joint posterior against
+    each view's own expert. It pulls every expert toward the joint posterior, so that no
+    view's expert holds what the others' do not (a crop offset); with a product of experts
+    it stays above zero even for views that agree, the joint being sharper than each.
+    post: Gaussian (B, T, D); experts: Gaussian (B, T, V, D)."""
+    assert experts.mean.shape[:2] + experts.mean.shape[3:] == post.mean.shape, (
+        f"post, experts: expected (B, T, D) and (B, T, V, D), got {tuple(post.mean.shape)} "
+        f"and {tuple(experts.mean.shape)}"
+    )
+    joint = Gaussian(post.mean.unsqueeze(2), post.var.unsqueeze(2))
+    return kl_normal(joint, experts).mean(2).sum(1).mean()

@@ -35,7 +35,12 @@ IDENTITY_KEYS = ("algo", "task", "seed", "preset", "train", "agent")
 SECTIONS = ("train", "agent")
 """The identity keys that hold a config dataclass, compared field by field."""
 
-RETIRED_FIELDS: dict[str, tuple] = {}
+RETIRED_FIELDS: dict[str, tuple] = {
+    # Settled readings of SMuCo (issue 20): SAC reads the z of the views the agent acts on,
+    # and the agent acts on the centre windows (or its fixed ones, a setting of its own).
+    "smuco.sac_views": ("act",),
+    "smuco.act_views": ("center",),
+}
 """Fields the code no longer has ("train.<field>", or "<algo>.<field>" for an agent's), each
 with the stored values that mean what the code now does without it: a stored run holding one
 of those values is still the run asked for. Add a field here when removing it from a config
