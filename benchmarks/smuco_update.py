@@ -3,7 +3,8 @@ against the bare forward-backward of one view encoder plus decoder on the same i
 same run, for each named reading asked for.
 
 python benchmarks/smuco_update.py [--views 1,2,5,10] [--seq-lens 1,5,10] [--batch 8]
-                                  [--view-size 64] [--threads 1] [--device auto]
+                                  [--view-size 64] [--render-size 0] [--threads 1]
+                                  [--device auto]
                                   [--readings default,literal,drq] [--reps 2]
 
 One SMuCo update (Algorithm 1, lines 12-15) encodes the B (T+1) V views of Eq. 8 and decodes
@@ -107,6 +108,9 @@ def main() -> None:
     p.add_argument("--seq-lens", default="1,5,10", help="values of T")
     p.add_argument("--batch", type=int, default=8, help="sequences per update")
     p.add_argument("--view-size", type=int, default=64, help="view side in pixels")
+    p.add_argument(
+        "--render-size", type=int, default=0, help="render side (0: view / 0.84, RAD's ratio)"
+    )
     p.add_argument("--threads", type=int, default=0, help="torch CPU threads (0: default)")
     p.add_argument("--device", default="auto", choices=("auto", "cpu", "cuda"))
     p.add_argument("--reps", type=int, default=2, help="timed calls per setting")
@@ -127,7 +131,7 @@ def main() -> None:
         if device.type == "cuda"
         else f"{platform.processor() or platform.machine()}, {torch.get_num_threads()} threads"
     )
-    render = round(args.view_size / 0.84)  # RAD's crop ratio, as the paper preset
+    render = args.render_size or round(args.view_size / 0.84)  # RAD's ratio, as the paper's
     seq_lens = [int(t) for t in args.seq_lens.split(",")]
     print(f"# SMuCo update, {hardware}, torch {torch.__version__}")
     print(f"# batch {args.batch}, {args.view_size}-px views rendered at {render}, paper networks")

@@ -197,15 +197,28 @@ def transitions(agent, replay):
     """The N transitions SAC trains on in one update: obs, action, reward, discount, next."""
     cfg = agent.cfg
     batch = replay.sample_sequences(cfg.batch_size, cfg.seq_len)
-    obs = torch.as_tensor(batch["obs"])
-    rows, steps = agent.sac_steps(*batch["action"].shape[:2])
-    return (
-        obs[rows, steps],
-        torch.as_tensor(batch["action"])[rows, steps],
-        torch.as_tensor(batch["reward"])[rows, steps, None],
-        torch.as_tensor(batch["discount"])[rows, steps, None],
-        obs[rows, steps + 1],
+    return agent.sac_batch(*(torch.as_tensor(batch[k]) for k in OBS_ACTION_REWARD_DISCOUNT))
+
+
+OBS_ACTION_REWARD_DISCOUNT = ("obs", "action", "reward", "discount")
+
+
+@pytest.mark.parametrize("sac_transitions", ["all", "one"])
+def test_sac_batch_pairs_each_step_with_the_next(sac_transitions):
+    agent, replay = make_agent(sac_transitions=sac_transitions, seq_len=3)
+    batch = {k: torch.as_tensor(v) for k, v in replay.sample_sequences(4, 3).items()}
+    torch.manual_seed(5)
+    obs, action, reward, discount, next_obs = agent.sac_batch(
+        *(batch[k] for k in OBS_ACTION_REWARD_DISCOUNT)
     )
+    torch.manual_seed(5)
+    rows, steps = agent.sac_steps(4, 3)
+    assert obs.shape[0] == (4 * 3 if sac_transitions == "all" else 4) == len(rows)
+    assert torch.equal(obs, batch["obs"][rows, steps])
+    assert torch.equal(next_obs, batch["obs"][rows, steps + 1])
+    assert torch.equal(action, batch["action"][rows, steps])
+    assert torch.equal(reward[:, 0], batch["reward"][rows, steps]) and reward.shape[1] == 1
+    assert torch.equal(discount[:, 0], batch["discount"][rows, steps])
 
 
 @pytest.mark.parametrize("critic_trains_encoder", [False, True])

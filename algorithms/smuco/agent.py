@@ -327,13 +327,17 @@ class SMuCoAgent:
         self.target_entropy = -float(action_dim)
         self.windows = fixed_offsets(cfg.num_views, cfg.render_size, cfg.view_size)
 
-        self.model_opt = torch.optim.Adam(self.model.parameters(), lr=cfg.lr)
+        # Fused Adam: one kernel per step over all of an optimizer's tensors, the same update
+        # up to rounding, 9x faster than the per-tensor loop over the encoders' 2.5M weights on
+        # a CPU core (docs/benchmarks.md); where torch has no fused kernel, the loop.
+        fused = device.type in ("cpu", "cuda") or None
+        self.model_opt = torch.optim.Adam(self.model.parameters(), lr=cfg.lr, fused=fused)
         critic_params = list(self.critic.parameters())
         if cfg.critic_trains_encoder:  # the encoders join the critic's optimizer (SAC-AE)
             critic_params += list(self.model.encoders.parameters())
-        self.critic_opt = torch.optim.Adam(critic_params, lr=cfg.lr)
-        self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=cfg.lr)
-        self.alpha_opt = torch.optim.Adam([self.log_alpha], lr=cfg.lr)
+        self.critic_opt = torch.optim.Adam(critic_params, lr=cfg.lr, fused=fused)
+        self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=cfg.lr, fused=fused)
+        self.alpha_opt = torch.optim.Adam([self.log_alpha], lr=cfg.lr, fused=fused)
         self.optimizers = {
             "model": self.model_opt,
             "critic": self.critic_opt,
@@ -456,20 +460,35 @@ class SMuCoAgent:
         metrics = self.update_representation(self.sequence_views(obs), action)
         # Lines 13-15 on transitions of the same sequences, their z recomputed from the
         # replay's frames by the encoder just updated (Algorithm 1 stores z; docs/smuco.md).
-        rows, steps = self.sac_steps(*action.shape[:2])
-        critic_metrics, h_obs = self.update_critic(
-            obs[rows, steps],
-            action[rows, steps],
-            reward[rows, steps, None],
-            discount[rows, steps, None],
-            obs[rows, steps + 1],
-        )
+        critic_metrics, h_obs = self.update_critic(*self.sac_batch(obs, action, reward, discount))
         metrics |= critic_metrics
         metrics |= self.update_actor_and_temperature(h_obs)
         soft_update(self.critic, self.target_critic, cfg.critic_tau)
         if self.target_encoders is not None:
             soft_update(self.model.encoders, self.target_encoders, cfg.encoder_tau)
         return metrics
+
+    def sac_batch(
+        self, obs: torch.Tensor, action: torch.Tensor, reward: torch.Tensor, discount: torch.Tensor
+    ) -> tuple[torch.Tensor, ...]:
+        """The N transitions SAC trains on, from B sequences: obs (N, cams, 3S, H, W), action
+        (N, A), reward (N, 1), discount (N, 1), next obs, in (sequence, step) order."""
+        if self.cfg.sac_transitions == "all":  # every step: slices, cheaper than an index
+            return (
+                obs[:, :-1].flatten(0, 1),
+                action.flatten(0, 1),
+                reward.reshape(-1, 1),
+                discount.reshape(-1, 1),
+                obs[:, 1:].flatten(0, 1),
+            )
+        rows, steps = self.sac_steps(*action.shape[:2])
+        return (
+            obs[rows, steps],
+            action[rows, steps],
+            reward[rows, steps, None],
+            discount[rows, steps, None],
+            obs[rows, steps + 1],
+        )
 
     def sac_steps(self, b: int, t: int) -> tuple[torch.Tensor, torch.Tensor]:
         """(sequence, step) indices of the transitions SAC trains on, flat over the batch."""
