@@ -14,7 +14,8 @@ and of the observations themselves (M crops, with gradient when the critic train
 encoders), N = B T with sac_transitions='all'. The bare baseline pushes exactly those images
 through one ViewEncoder (and the Eq. 8 share through one ViewDecoder), forward and backward
 where the update takes a gradient, with no optimizer, views, fusion, losses or SAC: the ratio
-of the two throughputs is the cost of everything around the convolutions. Frames are random;
+of the two throughputs is the cost of everything around the convolutions; each time is the
+fastest of --reps calls, update and bare interleaved. Frames are random;
 the paper's networks (Appendix A.2) are used at any batch.
 """
 
@@ -158,7 +159,8 @@ def main() -> None:
             for _ in range(args.reps):  # interleaved, so that both see the machine alike
                 per_update.append(timed(update, device, 1, 1))
                 per_bare.append(timed(bare, device, 1, 1))
-            up, ba = float(np.median(per_update)), float(np.median(per_bare))
+            # The fastest of the interleaved calls: on a shared machine, the least disturbed.
+            up, ba = min(per_update), min(per_bare)
             print(
                 f"| {v} | {t} | {name} | {count['encoded']} + {count['forward']} | {up:.3f} "
                 f"| {ba:.3f} | {ba / up:.2f} |",
