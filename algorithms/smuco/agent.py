@@ -245,7 +245,7 @@ READINGS: dict[str, dict] = {
 
 # Presets change only the scale (views, V, T, batch, networks, seed steps); the method is
 # the reading's. `cpu` keeps the paper's networks and shrinks views, V, T and batch so that
-# a 100k-frame run of cartpole-swingup takes about 70 minutes on one core (docs/validation.md).
+# a 100k-frame run of cartpole-swingup takes about an hour on one core (docs/validation.md).
 # `debug` shrinks every network and finishes in seconds.
 PRESETS: dict[str, dict] = {
     "paper": {},
