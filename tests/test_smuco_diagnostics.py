@@ -2,6 +2,7 @@
 benchmark (benchmarks/smuco_update.py): values on hand-built cases, and one tiny real run."""
 
 import math
+import re
 import sys
 
 import numpy as np
@@ -108,3 +109,17 @@ def test_diagnostics_run_end_to_end_on_real_frames(diag, tmp_path, capsys, monke
     drq_last = rows[-1].split("|")
     assert drq_last[5].strip() != "nan"  # the target encoders' drift is measured
     assert replay.exists() and np.load(replay)["frames"].shape[:2] == (3, 126)
+
+
+def test_preset_update_timer_resolves_the_preset_and_reports_three_times(capsys, monkeypatch):
+    timer = load_script("benchmarks/smuco_preset_update.py")
+    argv = ["smuco_preset_update.py", "--preset", "debug", "--set", "reading=drq", "--updates", "3",
+            "--label", "here"]  # fmt: skip
+    monkeypatch.setattr(sys, "argv", argv)
+    timer.main()
+    line = capsys.readouterr().out.strip()
+    assert line.startswith("here: debug preset update, mean ") and line.endswith(
+        "over 3, 1 thread(s)"
+    )
+    mean, median, fastest = (float(x) for x in re.findall(r"(\d+\.\d+) s", line))
+    assert 0 < fastest <= median and fastest <= mean
