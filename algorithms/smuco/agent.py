@@ -327,9 +327,9 @@ class SMuCoAgent:
         self.target_entropy = -float(action_dim)
         self.windows = fixed_offsets(cfg.num_views, cfg.render_size, cfg.view_size)
 
-        # Fused Adam: one kernel per step over all of an optimizer's tensors, the same update
-        # up to rounding, 9x faster than the per-tensor loop over the encoders' 2.5M weights on
-        # a CPU core (docs/benchmarks.md); where torch has no fused kernel, the loop.
+        # Fused Adam: one kernel per step over all of an optimizer's tensors instead of a loop
+        # over them, the same update up to rounding (docs/benchmarks.md); where torch has no
+        # fused kernel for the device, the loop.
         fused = device.type in ("cpu", "cuda") or None
         self.model_opt = torch.optim.Adam(self.model.parameters(), lr=cfg.lr, fused=fused)
         critic_params = list(self.critic.parameters())
