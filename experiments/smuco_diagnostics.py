@@ -16,7 +16,9 @@ own `update` for `--updates` updates, and every `--every` updates the script rep
   actions taken, the mean discounted return that followed them (gamma of the config, cut at
   the episode's end), and their correlation. Q estimates the soft value of the learned
   policy, the return is the behaviour's: the gap says how far Q has drifted from what the
-  data shows, the correlation whether Q orders the states at all;
+  data shows, the correlation whether Q orders the states at all. The return is cut at the
+  episode's end and z holds no clock, so the script first prints how much the step index
+  alone orders the return (and the step's reward): a bound on what the correlation can show;
 - offsets: R^2 of a ridge read-out, cross-validated over folds of held-out episodes, of the
   V crop offsets (top and left of each view's window) from the joint posterior's mean on V
   random crops: how much of z is crop position rather than state.
@@ -198,6 +200,16 @@ def main() -> None:
     print(
         f"{n_eps} episodes of {TASK} ({source}, {time.time() - t0:.0f} s), return "
         f"{data['reward'].sum(1).mean():.0f}; {len(test_eps)} held out; {render}-px frames"
+    )
+    # The Monte-Carlo return is cut at the episode's end, and z holds no clock: how much of
+    # it the step index alone orders bounds what corr(Q, MC) can show.
+    gamma = next(iter(cfgs.values())).discount
+    mc = np.concatenate([returns(data["reward"][e], gamma) for e in test_eps])
+    step = np.concatenate([np.arange(data["action"].shape[1]) for _ in test_eps])
+    reward = np.concatenate([data["reward"][e] for e in test_eps])
+    print(
+        f"held-out MC return: corr with the step index {np.corrcoef(mc, step)[0, 1]:.2f}, "
+        f"with the step's reward {np.corrcoef(mc, reward)[0, 1]:.2f}"
     )
     print(
         "| reading | updates | s/update | drift z | drift target z | TD loss | Q (held out) "

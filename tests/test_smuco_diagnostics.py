@@ -100,11 +100,12 @@ def test_diagnostics_run_end_to_end_on_real_frames(diag, tmp_path, capsys, monke
             "--set", "batch_size=4", "--set", "render_size=20", "--set", "view_size=16"]  # fmt: skip
     monkeypatch.setattr(sys, "argv", argv)
     diag.main()
-    rows = [
-        r
-        for r in capsys.readouterr().out.splitlines()
-        if r.startswith("| default") or r.startswith("| drq")
-    ]
+    out = capsys.readouterr().out.splitlines()
+    rows = [r for r in out if r.startswith("| default") or r.startswith("| drq")]
+    # the bound on corr(Q, MC): the return cut at the episode's end falls with the step
+    (clock,) = [r for r in out if r.startswith("held-out MC return")]
+    by_step = float(clock.split("step index ")[1].split(",")[0])
+    assert -1.0 <= by_step < 0.0
     assert [r.split("|")[2].strip() for r in rows] == ["0", "2", "4"] * 2
     drq_last = rows[-1].split("|")
     assert drq_last[5].strip() != "nan"  # the target encoders' drift is measured
