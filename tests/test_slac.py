@@ -334,7 +334,8 @@ def test_presets_and_task_overrides():
     assert (cpu.depth, cpu.z2_dim, cpu.latent_hidden, cpu.batch_size, cpu.model_batch_size) == (
         16, 128, 128, 64, 32,
     )  # fmt: skip
-    assert (cpu.seed_steps, cpu.pretrain_updates) == (1000, 2000)
+    assert (cpu.seed_steps, cpu.pretrain_updates) == (2500, 3000)
+    assert paper.agent.init_log_alpha == 0.0 and cpu.init_log_alpha == pytest.approx(math.log(0.1))
     # the faster model the cpu schedule needs to reach the cart (docs/slac.md)
     assert cpu.model_lr == 1e-3 and cpu.decoder_std == pytest.approx(math.sqrt(0.004))
     # cpu and debug keep the task table's repeat (cartpole 8, as DrQ's validation curve).

@@ -145,12 +145,15 @@ class SLACConfig:
 PRESETS: dict[str, dict] = {
     "paper": {},
     # cpu: the model at half depth with z2 and its MLPs at 128, SAC batch 64 with the
-    # reference's model batch of 32, and a schedule of 1000 seed steps and 2000 model-only
-    # updates where the reference has 10k and 100k (about a day on 2 cores), at the task
-    # table's action repeat (PRESET_TASK_OVERRIDES). So few model updates reach the cart and
-    # the pole only at a faster model (lr 1e-3) with the decoder variance at 0.004, the
-    # published sweep's smallest; at the reference's lr and variance, or with a model batch of
-    # 16, the decoder draws the background alone: docs/slac.md#the-cpu-presets-model.
+    # reference's model batch of 32, and a schedule of 2500 seed steps (20 random cartpole
+    # episodes) and 3000 model-only updates where the reference has 10k and 100k (about a
+    # day on 2 cores), at the task table's action repeat (PRESET_TASK_OVERRIDES). So few
+    # model updates reach the cart and the pole only at a faster model (lr 1e-3) with the
+    # decoder variance at 0.004, the published sweep's smallest; at the reference's lr and
+    # variance, or with a model batch of 16, the decoder draws the background alone
+    # (docs/slac.md#the-cpu-presets-model). The temperature starts at 0.1 (DrQ's) where the
+    # reference's starts at 1: at lr 3e-4 it took the second pilot's 6600 SAC updates to
+    # fall to 0.15, a policy near uniform for half of the budget (docs/slac.md).
     "cpu": {
         "depth": 16,
         "z2_dim": 128,
@@ -159,8 +162,9 @@ PRESETS: dict[str, dict] = {
         "model_batch_size": 32,
         "model_lr": 1e-3,
         "decoder_std": math.sqrt(0.004),
-        "seed_steps": 1000,
-        "pretrain_updates": 2000,
+        "seed_steps": 2500,
+        "pretrain_updates": 3000,
+        "init_log_alpha": math.log(0.1),
     },
     "debug": {
         "depth": 4,
