@@ -169,6 +169,28 @@ def test_model_loss_equals_a_numpy_transcription_of_the_ports_calculate_loss():
     assert loss.item() == pytest.approx(kld + image + rew, rel=1e-6)
 
 
+def test_the_kl_warmup_weighs_only_pretrainings_first_updates():
+    agent = make_agent(pretrain_updates=5, kl_warmup_updates=4)
+    assert [agent.kl_weight(i) for i in range(6)] == [0.25, 0.5, 0.75, 1.0, 1.0, 1.0]
+    assert make_agent().kl_weight(0) == 1.0  # no warm-up: Eq. 7's weight from the start
+    replay = random_replay()
+    torch.manual_seed(3)
+    rng = replay.rng.bit_generator.state
+    terms = agent.pretrain(replay, 1)  # weight 0.5; the loss is taken before the step
+    loss = 0.5 * terms["kl"] - terms["image_log_likelihood"] - terms["reward_log_likelihood"]
+    assert terms["model_loss"].item() == pytest.approx(loss.item(), rel=1e-6)
+    assert terms["kl"].item() > 0
+    replay.rng.bit_generator.state = rng
+    full = make_agent(pretrain_updates=5, kl_warmup_updates=4)
+    torch.manual_seed(3)
+    terms_full = full.pretrain(replay, 3)  # the same weights and windows at weight 1
+    assert terms_full["kl"].item() == pytest.approx(terms["kl"].item(), rel=1e-6)
+    assert terms_full["model_loss"].item() == pytest.approx(
+        (terms_full["kl"] - terms_full["image_log_likelihood"]
+         - terms_full["reward_log_likelihood"]).item(), rel=1e-6
+    )  # fmt: skip
+
+
 # -- gradients
 
 
@@ -334,7 +356,8 @@ def test_presets_and_task_overrides():
     assert (cpu.depth, cpu.z2_dim, cpu.latent_hidden, cpu.batch_size, cpu.model_batch_size) == (
         16, 128, 128, 64, 32,
     )  # fmt: skip
-    assert (cpu.seed_steps, cpu.pretrain_updates) == (2500, 3000)
+    assert (cpu.seed_steps, cpu.pretrain_updates, cpu.kl_warmup_updates) == (2500, 3000, 1500)
+    assert paper.agent.kl_warmup_updates == 0  # Eq. 7's KL weight of 1 throughout
     assert paper.agent.init_log_alpha == 0.0 and cpu.init_log_alpha == pytest.approx(math.log(0.1))
     # the faster model the cpu schedule needs to reach the cart (docs/slac.md)
     assert cpu.model_lr == 1e-3 and cpu.decoder_std == pytest.approx(math.sqrt(0.004))
@@ -349,6 +372,7 @@ def test_presets_and_task_overrides():
         ("render_size=84", "render_size=84"),
         ("frame_stack=3", "frame_stack=3"),
         ("model_batch_size=512", "model_batch_size=512"),
+        ("kl_warmup_updates=6", "kl_warmup_updates=6"),  # debug pretrains for 5
     ],
 )
 def test_bad_settings_fail_with_one_line(cli, tmp_path, setting, message):

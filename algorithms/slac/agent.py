@@ -103,6 +103,10 @@ class SLACConfig:
     """Agent steps of uniform random actions before learning (`initial_collect_steps`)."""
     pretrain_updates: int = 100_000
     """Model-only updates after the seed steps (`initial_model_train_steps`)."""
+    kl_warmup_updates: int = 0
+    """Pretraining's KL weight rises linearly from 0 to 1 over its first this many model-only
+    updates, then stays at 1 (0: Eq. 7's weight of 1 throughout, the reference's). A VAE's
+    warm-up (Sønderby et al., 2016), not SLAC's: see the `cpu` preset."""
     views: str = "stack"
     """How the task's views are consumed: 'stack' them along channels (every camera is
     decoded) or keep the 'first'."""
@@ -139,6 +143,11 @@ class SLACConfig:
             raise ValueError(f"discount={self.discount} must lie in (0, 1]")
         if self.seed_steps < 0 or self.pretrain_updates < 0:
             raise ValueError("seed_steps and pretrain_updates must be >= 0")
+        if not 0 <= self.kl_warmup_updates <= self.pretrain_updates:
+            raise ValueError(
+                f"kl_warmup_updates={self.kl_warmup_updates} must lie in "
+                f"[0, pretrain_updates={self.pretrain_updates}]"
+            )
         check_choice(self, "views", VIEW_MODES)
 
 
@@ -153,7 +162,11 @@ PRESETS: dict[str, dict] = {
     # variance, or with a model batch of 16, the decoder draws the background alone
     # (docs/slac.md#the-cpu-presets-model). The temperature starts at 0.1 (DrQ's) where the
     # reference's starts at 1: at lr 3e-4 it took the second pilot's 6600 SAC updates to
-    # fall to 0.15, a policy near uniform for half of the budget (docs/slac.md).
+    # fall to 0.15, a policy near uniform for half of the budget (docs/slac.md). Seed 0's
+    # model stayed on the mean image through both pilots' pretraining while the plain
+    # autoencoder of the same layers draws the cart within 1000 updates: the KL's weight
+    # rises from 0 to 1 over the first 1500 model-only updates (a VAE's warm-up; the
+    # reference's weight is 1 throughout), so the posterior narrows before the prior holds it.
     "cpu": {
         "depth": 16,
         "z2_dim": 128,
@@ -164,6 +177,7 @@ PRESETS: dict[str, dict] = {
         "decoder_std": math.sqrt(0.004),
         "seed_steps": 2500,
         "pretrain_updates": 3000,
+        "kl_warmup_updates": 1500,
         "init_log_alpha": math.log(0.1),
     },
     "debug": {
@@ -374,13 +388,21 @@ class SLACAgent:
         }
 
     def pretrain(self, replay: Replay, i: int) -> dict[str, float]:
-        """One model-only update on `model_batch_size` windows (`train_model`)."""
+        """The i-th model-only update on `model_batch_size` windows (`train_model`)."""
         w = self.window(replay, self.cfg.model_batch_size)
-        loss, terms = self.nets.model.loss(w["images"], w["action"], w["reward"])
+        loss, terms = self.nets.model.loss(
+            w["images"], w["action"], w["reward"], kl_weight=self.kl_weight(i)
+        )
         self.model_opt.zero_grad(set_to_none=True)
         loss.backward()
         self.model_opt.step()
         return {k: v.detach() for k, v in terms.items()}
+
+    def kl_weight(self, i: int) -> float:
+        """The KL's weight at the i-th (0-based) pretraining update: (i + 1) / N over the
+        first N = `kl_warmup_updates`, 1 after and in every online update."""
+        n = self.cfg.kl_warmup_updates
+        return 1.0 if i >= n else (i + 1) / n
 
     def losses(self, w: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
         """The four losses of one update from the current weights; each reaches only its own

@@ -226,11 +226,13 @@ class LatentModel(nn.Module):
         features: torch.Tensor | None = None,
         post: Posterior | None = None,
         reward_mask: torch.Tensor | None = None,
+        kl_weight: float = 1.0,
     ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
         """The negative ELBO of windows: images (B, T + 1, C, H, W) in [0, 1], actions
         (B, T, A), rewards (B, T). `features` and `post` may be passed when the caller has
         computed them (with gradient) on these images; `reward_mask` (B, T) weighs the
-        reward terms (ones if None). Returns the loss and its terms, each summed over time
+        reward terms (ones if None); `kl_weight` scales the KL in the loss (1: Eq. 7; the
+        terms report it unscaled). Returns the loss and its terms, each summed over time
         and averaged over the batch."""
         if features is None:
             features = self.compressor(images)
@@ -247,7 +249,7 @@ class LatentModel(nn.Module):
         if reward_mask is not None:
             reward_ll = reward_ll * reward_mask
         reward_ll = reward_ll.sum(1).mean()
-        loss = kl - image_ll - reward_ll
+        loss = kl_weight * kl - image_ll - reward_ll
         with torch.no_grad():
             pixels = images[0, 0].numel()
             mse = (images - image_mean).pow(2).sum((2, 3, 4)).mean() / pixels
