@@ -251,6 +251,18 @@ def test_an_update_moves_every_network_and_the_target_by_tau():
     }
 
 
+@pytest.mark.parametrize("pretrain_batch, windows", [(None, 4), (6, 6)])
+def test_a_model_only_update_samples_its_own_batch_of_windows(pretrain_batch, windows):
+    agent = make_agent(pretrain_batch_size=pretrain_batch)  # debug: model batch 4, SAC 8
+    replay = random_replay()
+    seen = []
+    sample = replay.sample_sequences
+    replay.sample_sequences = lambda n, *a, **k: seen.append(n) or sample(n, *a, **k)
+    agent.pretrain(replay, 0)
+    agent.update(replay, 0)
+    assert seen == [windows, agent.cfg.batch_size]  # online: the SAC batch, the model's first 4
+
+
 def test_the_critic_reads_the_filters_last_two_samples_and_the_last_transition():
     agent = make_agent()
     replay = random_replay()
@@ -356,8 +368,9 @@ def test_presets_and_task_overrides():
     assert (cpu.depth, cpu.z2_dim, cpu.latent_hidden, cpu.batch_size, cpu.model_batch_size) == (
         16, 128, 128, 64, 32,
     )  # fmt: skip
-    assert (cpu.seed_steps, cpu.pretrain_updates, cpu.kl_warmup_updates) == (2500, 3000, 1500)
-    assert paper.agent.kl_warmup_updates == 0  # Eq. 7's KL weight of 1 throughout
+    assert (cpu.seed_steps, cpu.pretrain_updates, cpu.pretrain_batch_size) == (2500, 1500, 64)
+    assert a.pretrain_batch_size is None  # the reference pretrains on the model's batch
+    assert a.kl_warmup_updates == cpu.kl_warmup_updates == 0  # Eq. 7's KL weight throughout
     assert paper.agent.init_log_alpha == 0.0 and cpu.init_log_alpha == pytest.approx(math.log(0.1))
     # the faster model the cpu schedule needs to reach the cart (docs/slac.md)
     assert cpu.model_lr == 1e-3 and cpu.decoder_std == pytest.approx(math.sqrt(0.004))
@@ -373,6 +386,7 @@ def test_presets_and_task_overrides():
         ("frame_stack=3", "frame_stack=3"),
         ("model_batch_size=512", "model_batch_size=512"),
         ("kl_warmup_updates=6", "kl_warmup_updates=6"),  # debug pretrains for 5
+        ("pretrain_batch_size=0", "pretrain_batch_size=0"),
     ],
 )
 def test_bad_settings_fail_with_one_line(cli, tmp_path, setting, message):

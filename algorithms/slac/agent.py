@@ -72,7 +72,9 @@ class SLACConfig:
     """Windows per SAC update (`batch_size`)."""
     model_batch_size: int = 32
     """Windows of the model's loss: the first ones of the SAC batch (`model_batch_size`;
-    the port samples its own batch). Pretraining samples this many."""
+    the port samples its own batch)."""
+    pretrain_batch_size: int | None = None
+    """Windows a model-only update samples (None: `model_batch_size`, the reference's)."""
     depth: int = 32
     """The compressor's and decoder's base depth (`base_depth`); features 8 x depth."""
     z1_dim: int = 32
@@ -134,6 +136,8 @@ class SLACConfig:
             )
         if self.frame_stack != 1:
             raise ValueError(f"frame_stack={self.frame_stack}: SLAC reads single frames (1)")
+        if self.pretrain_batch_size is not None and self.pretrain_batch_size < 1:
+            raise ValueError(f"pretrain_batch_size={self.pretrain_batch_size} must be >= 1")
         if self.model_batch_size > self.batch_size:
             raise ValueError(
                 f"model_batch_size={self.model_batch_size} must be <= "
@@ -155,18 +159,18 @@ PRESETS: dict[str, dict] = {
     "paper": {},
     # cpu: the model at half depth with z2 and its MLPs at 128, SAC batch 64 with the
     # reference's model batch of 32, and a schedule of 2500 seed steps (20 random cartpole
-    # episodes) and 3000 model-only updates where the reference has 10k and 100k (about a
+    # episodes) and 1500 model-only updates where the reference has 10k and 100k (about a
     # day on 2 cores), at the task table's action repeat (PRESET_TASK_OVERRIDES). So few
     # model updates reach the cart and the pole only at a faster model (lr 1e-3) with the
     # decoder variance at 0.004, the published sweep's smallest; at the reference's lr and
     # variance, or with a model batch of 16, the decoder draws the background alone
     # (docs/slac.md#the-cpu-presets-model). The temperature starts at 0.1 (DrQ's) where the
     # reference's starts at 1: at lr 3e-4 it took the second pilot's 6600 SAC updates to
-    # fall to 0.15, a policy near uniform for half of the budget (docs/slac.md). Seed 0's
-    # model stayed on the mean image through both pilots' pretraining while the plain
-    # autoencoder of the same layers draws the cart within 1000 updates: the KL's weight
-    # rises from 0 to 1 over the first 1500 model-only updates (a VAE's warm-up; the
-    # reference's weight is 1 throughout), so the posterior narrows before the prior holds it.
+    # fall to 0.15, a policy near uniform for half of the budget (docs/slac.md). The
+    # model-only updates take 64 windows, twice the model's batch, in half as many updates
+    # (the same cost): seed 0's model stayed on the mean image through 3000 updates of 32
+    # windows in three pilots (one with the KL warmed up over 1500) and leaves it within
+    # 1500 of 64 (docs/slac.md#seed-0s-pretraining-rerun); the online updates keep 32.
     "cpu": {
         "depth": 16,
         "z2_dim": 128,
@@ -176,8 +180,8 @@ PRESETS: dict[str, dict] = {
         "model_lr": 1e-3,
         "decoder_std": math.sqrt(0.004),
         "seed_steps": 2500,
-        "pretrain_updates": 3000,
-        "kl_warmup_updates": 1500,
+        "pretrain_updates": 1500,
+        "pretrain_batch_size": 64,
         "init_log_alpha": math.log(0.1),
     },
     "debug": {
@@ -388,8 +392,8 @@ class SLACAgent:
         }
 
     def pretrain(self, replay: Replay, i: int) -> dict[str, float]:
-        """The i-th model-only update on `model_batch_size` windows (`train_model`)."""
-        w = self.window(replay, self.cfg.model_batch_size)
+        """The i-th model-only update (`train_model`), on `pretrain_batch_size` windows."""
+        w = self.window(replay, self.cfg.pretrain_batch_size or self.cfg.model_batch_size)
         loss, terms = self.nets.model.loss(
             w["images"], w["action"], w["reward"], kl_weight=self.kl_weight(i)
         )
