@@ -14,12 +14,16 @@ error of the replay's mean image (what a decoder that draws the background alone
 - `--init-seed S`: draw fresh weights under torch seed S instead of loading the run's (the
   same replay, other weights), to separate the weights from the data.
 
+`--replay-only` prints what the replay's first 20 episodes (the seed steps) show instead, from
+any checkpoint of the run: their mean image's error, and the 5/25/50/75/95% quantiles of the
+column where the frames differ from it (a proxy for the cart's position).
+
 At the end it prints where the stuck state sits: the spread over windows of the posterior's
 z1 means against z1's own standard deviation, the same for z2's samples, and the spread of
 the decoder's image over windows against the images'.
 
 python experiments/slac_pretrain_rerun.py RUN_FOLDER [--updates 1500] [--every 250]
-    [--set KEY=VALUE ...] [--init-seed S]
+    [--set KEY=VALUE ...] [--init-seed S] [--replay-only]
 """
 
 from __future__ import annotations
@@ -32,6 +36,7 @@ from pathlib import Path
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
+import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
 from algorithms import ALGORITHMS  # noqa: E402
@@ -39,6 +44,21 @@ from algorithms.common.replay import Replay  # noqa: E402
 from harness.loop import _set_rng_state  # noqa: E402
 from harness.store import RunFolder  # noqa: E402
 from tasks import make_env  # noqa: E402
+
+
+def replay_stats(run: Path, episodes: int = 20) -> None:
+    ckpt = RunFolder(run).load_checkpoint(map_location="cpu")
+    eps = ckpt["replay"]["episodes"][:episodes]
+    frames = np.concatenate([e["frames"].numpy() for e in eps]).astype(np.float32) / 255
+    frames = frames.reshape(len(frames), -1, *frames.shape[-2:])  # (n, C, H, W)
+    diff = frames - frames.mean(0, keepdims=True)
+    weight = np.abs(diff).sum((1, 2))  # (n, W): how far each column is from the mean image
+    column = (weight * np.arange(weight.shape[1])).sum(1) / weight.sum(1)
+    q = np.quantile(column, [0.05, 0.25, 0.5, 0.75, 0.95])
+    print(
+        f"{run}: {len(eps)} episodes, {len(frames)} frames; mean image's error "
+        f"{np.mean(diff**2):.5f}; difference's column (5-95%) {' '.join(f'{x:.1f}' for x in q)}"
+    )
 
 
 def load(run: Path, overrides: dict, init_seed: int | None):
@@ -105,7 +125,10 @@ def main() -> None:
     p.add_argument("--every", type=int, default=250)
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     p.add_argument("--init-seed", type=int, default=None)
+    p.add_argument("--replay-only", action="store_true")
     args = p.parse_args()
+    if args.replay_only:
+        return replay_stats(args.run)
     torch.set_num_threads(1)
     overrides = {}
     for pair in args.set:

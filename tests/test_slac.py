@@ -368,8 +368,8 @@ def test_presets_and_task_overrides():
     assert (cpu.depth, cpu.z2_dim, cpu.latent_hidden, cpu.batch_size, cpu.model_batch_size) == (
         16, 128, 128, 64, 32,
     )  # fmt: skip
-    assert (cpu.seed_steps, cpu.pretrain_updates, cpu.pretrain_batch_size) == (2500, 1500, 64)
-    assert a.pretrain_batch_size is None  # the reference pretrains on the model's batch
+    assert (cpu.seed_steps, cpu.pretrain_updates) == (2500, 3000)
+    assert a.pretrain_batch_size is None is cpu.pretrain_batch_size  # the model's batch
     assert a.kl_warmup_updates == cpu.kl_warmup_updates == 0  # Eq. 7's KL weight throughout
     assert paper.agent.init_log_alpha == 0.0 and cpu.init_log_alpha == pytest.approx(math.log(0.1))
     # the faster model the cpu schedule needs to reach the cart (docs/slac.md)

@@ -159,18 +159,17 @@ PRESETS: dict[str, dict] = {
     "paper": {},
     # cpu: the model at half depth with z2 and its MLPs at 128, SAC batch 64 with the
     # reference's model batch of 32, and a schedule of 2500 seed steps (20 random cartpole
-    # episodes) and 1500 model-only updates where the reference has 10k and 100k (about a
+    # episodes) and 3000 model-only updates where the reference has 10k and 100k (about a
     # day on 2 cores), at the task table's action repeat (PRESET_TASK_OVERRIDES). So few
     # model updates reach the cart and the pole only at a faster model (lr 1e-3) with the
     # decoder variance at 0.004, the published sweep's smallest; at the reference's lr and
     # variance, or with a model batch of 16, the decoder draws the background alone
     # (docs/slac.md#the-cpu-presets-model). The temperature starts at 0.1 (DrQ's) where the
     # reference's starts at 1: at lr 3e-4 it took the second pilot's 6600 SAC updates to
-    # fall to 0.15, a policy near uniform for half of the budget (docs/slac.md). The
-    # model-only updates take 64 windows, twice the model's batch, in half as many updates
-    # (the same cost): seed 0's model stayed on the mean image through 3000 updates of 32
-    # windows in three pilots (one with the KL warmed up over 1500) and leaves it within
-    # 1500 of 64 (docs/slac.md#seed-0s-pretraining-rerun); the online updates keep 32.
+    # fall to 0.15, a policy near uniform for half of the budget (docs/slac.md). Seed 0's
+    # model stays on the mean image through these 3000 model-only updates; neither a KL
+    # warm-up nor 64 windows an update (`pretrain_batch_size`) gives every seed's model
+    # the objects within the same cost (docs/slac.md#seed-0s-pretraining-rerun).
     "cpu": {
         "depth": 16,
         "z2_dim": 128,
@@ -180,8 +179,7 @@ PRESETS: dict[str, dict] = {
         "model_lr": 1e-3,
         "decoder_std": math.sqrt(0.004),
         "seed_steps": 2500,
-        "pretrain_updates": 1500,
-        "pretrain_batch_size": 64,
+        "pretrain_updates": 3000,
         "init_log_alpha": math.log(0.1),
     },
     "debug": {
