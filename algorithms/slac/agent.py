@@ -108,7 +108,8 @@ class SLACConfig:
     kl_warmup_updates: int = 0
     """Pretraining's KL weight rises linearly from 0 to 1 over its first this many model-only
     updates, then stays at 1 (0: Eq. 7's weight of 1 throughout, the reference's). A VAE's
-    warm-up (Sønderby et al., 2016), not SLAC's: see the `cpu` preset."""
+    warm-up (Sønderby et al., 2016), not SLAC's; off in every preset
+    (docs/slac.md#seed-0s-pretraining-rerun)."""
     views: str = "stack"
     """How the task's views are consumed: 'stack' them along channels (every camera is
     decoded) or keep the 'first'."""
