@@ -89,6 +89,15 @@ class SLACConfig:
     """Hidden units of the actor's and critic's MLPs (two ReLU layers)."""
     model_lr: float = 1e-4
     """Adam learning rate of the model."""
+    model_lr_warmup_updates: int = 0
+    """The model's learning rate rises linearly from model_lr / N to model_lr over its first
+    N = this many model-only updates, then stays (0: model_lr from the first update, the
+    reference's). Adam's first steps move every weight by about its learning rate whatever
+    the gradient's size; at 1e-3 that drives both of z1's stds to their 1e-5 floor within 5
+    updates, and the KL's spike (1e10 nats) leaves Adam's second moments of the compressor
+    and the filter so large that they barely move for thousands of updates: the model
+    stays on the mean image (docs/slac.md#the-kl-spike). The warm-up of Goyal et al. (2017)
+    and Liu et al. (2020, RAdam's analysis of the same early steps)."""
     lr: float = 3e-4
     """Adam learning rate of the actor, the critic and the temperature."""
     discount: float = 0.99
@@ -148,11 +157,12 @@ class SLACConfig:
             raise ValueError(f"discount={self.discount} must lie in (0, 1]")
         if self.seed_steps < 0 or self.pretrain_updates < 0:
             raise ValueError("seed_steps and pretrain_updates must be >= 0")
-        if not 0 <= self.kl_warmup_updates <= self.pretrain_updates:
-            raise ValueError(
-                f"kl_warmup_updates={self.kl_warmup_updates} must lie in "
-                f"[0, pretrain_updates={self.pretrain_updates}]"
-            )
+        for key in ("kl_warmup_updates", "model_lr_warmup_updates"):
+            if not 0 <= getattr(self, key) <= self.pretrain_updates:
+                raise ValueError(
+                    f"{key}={getattr(self, key)} must lie in "
+                    f"[0, pretrain_updates={self.pretrain_updates}]"
+                )
         check_choice(self, "views", VIEW_MODES)
 
 
@@ -170,7 +180,11 @@ PRESETS: dict[str, dict] = {
     # fall to 0.15, a policy near uniform for half of the budget (docs/slac.md). Seed 0's
     # model stays on the mean image through these 3000 model-only updates; neither a KL
     # warm-up nor 64 windows an update (`pretrain_batch_size`) gives every seed's model
-    # the objects within the same cost (docs/slac.md#seed-0s-pretraining-rerun).
+    # the objects within the same cost (docs/slac.md#seed-0s-pretraining-rerun): its first
+    # Adam steps at lr 1e-3 collapse z1's stds and the KL's spike freezes the compressor
+    # (docs/slac.md#the-kl-spike), so the model's lr warms up over the first 1000 updates.
+    # The target critic's rate is 0.01 (DrQ's) for the reference's 0.005 at half the
+    # updates a frame (repeat 8 against SLAC's 4): the same averaging horizon in frames.
     "cpu": {
         "depth": 16,
         "z2_dim": 128,
@@ -181,6 +195,8 @@ PRESETS: dict[str, dict] = {
         "decoder_std": math.sqrt(0.004),
         "seed_steps": 2500,
         "pretrain_updates": 3000,
+        "model_lr_warmup_updates": 1000,
+        "tau": 0.01,
         "init_log_alpha": math.log(0.1),
     },
     "debug": {
@@ -393,6 +409,8 @@ class SLACAgent:
     def pretrain(self, replay: Replay, i: int) -> dict[str, float]:
         """The i-th model-only update (`train_model`), on `pretrain_batch_size` windows."""
         w = self.window(replay, self.cfg.pretrain_batch_size or self.cfg.model_batch_size)
+        for group in self.model_opt.param_groups:
+            group["lr"] = self.model_lr(i)
         loss, terms = self.nets.model.loss(
             w["images"], w["action"], w["reward"], kl_weight=self.kl_weight(i)
         )
@@ -400,6 +418,13 @@ class SLACAgent:
         loss.backward()
         self.model_opt.step()
         return {k: v.detach() for k, v in terms.items()}
+
+    def model_lr(self, i: int) -> float:
+        """The model's learning rate at the i-th (0-based) pretraining update: model_lr *
+        (i + 1) / N over the first N = `model_lr_warmup_updates`, model_lr after and in every
+        online update (the optimizer keeps the last value set)."""
+        n = self.cfg.model_lr_warmup_updates
+        return self.cfg.model_lr * (1.0 if i >= n else (i + 1) / n)
 
     def kl_weight(self, i: int) -> float:
         """The KL's weight at the i-th (0-based) pretraining update: (i + 1) / N over the
