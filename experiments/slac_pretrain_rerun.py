@@ -14,16 +14,20 @@ error of the replay's mean image (what a decoder that draws the background alone
 - `--init-seed S`: draw fresh weights under torch seed S instead of loading the run's (the
   same replay, other weights), to separate the weights from the data.
 
-`--replay-only` prints what the replay's first 20 episodes (the seed steps) show instead, from
+`--inspect` prints the end-of-run lines below for the run's checkpoint as it is (any frame),
+without updating. `--replay-only` prints what the replay's first 20 episodes (the seed steps) show instead, from
 any checkpoint of the run: their mean image's error, and the 5/25/50/75/95% quantiles of the
 column where the frames differ from it (a proxy for the cart's position).
 
-At the end it prints where the stuck state sits: the spread over windows of the posterior's
-z1 means against z1's own standard deviation, the same for z2's samples, and the spread of
-the decoder's image over windows against the images'.
+Each line also gives the largest single update's KL (a spike hides in a mean). At the end
+it prints where the stuck state sits: the spread over windows of the posterior's z1 means
+against z1's own standard deviation, the same for z2's samples, and the spread of the
+decoder's image over windows against the images'; then, per module, the median size of
+Adam's last step in units of its learning rate (a module frozen by an old gradient spike
+takes steps far below it).
 
 python experiments/slac_pretrain_rerun.py RUN_FOLDER [--updates 1500] [--every 250]
-    [--set KEY=VALUE ...] [--init-seed S] [--replay-only]
+    [--set KEY=VALUE ...] [--init-seed S] [--replay-only | --inspect]
 """
 
 from __future__ import annotations
@@ -61,7 +65,7 @@ def replay_stats(run: Path, episodes: int = 20) -> None:
     )
 
 
-def load(run: Path, overrides: dict, init_seed: int | None):
+def load(run: Path, overrides: dict, init_seed: int | None, any_checkpoint: bool = False):
     folder = RunFolder(run)
     cfg = folder.config()
     entry = ALGORITHMS[cfg["algo"]]
@@ -76,7 +80,10 @@ def load(run: Path, overrides: dict, init_seed: int | None):
     shape, action_dim = env.observation_space.shape, env.action_space.shape[0]
     steps = cfg["episode_frames"] // cfg["train"]["action_repeat"]
     ckpt = folder.load_checkpoint(map_location="cpu")
-    if ckpt["counters"]["pretrain_done"] != 0 or ckpt["counters"]["step"] != agent_cfg.seed_steps:
+    before = (
+        ckpt["counters"]["pretrain_done"] == 0 and ckpt["counters"]["step"] == agent_cfg.seed_steps
+    )
+    if not (any_checkpoint or before):
         raise SystemExit(f"{run}: its checkpoint is not the one before pretraining")
     torch.manual_seed(cfg["seed"] if init_seed is None else init_seed)
     agent = entry.agent(agent_cfg, shape, action_dim, torch.device("cpu"))
@@ -118,6 +125,29 @@ def where_it_sits(agent, replay, n: int = 64) -> dict[str, float]:
     }
 
 
+def adam_steps(agent) -> dict[str, float]:
+    """Per module of the model, the median over its weights of Adam's last step in units of
+    the learning rate, |m_hat| / (sqrt(v_hat) + eps): about 0.1-1 where a module learns, far
+    below where an old gradient spike still fills its second moments (v decays by 0.999 an
+    update)."""
+    model, opt = agent.nets.model, agent.model_opt
+    beta1, beta2 = opt.defaults["betas"]
+    eps = opt.defaults["eps"]
+    out = {}
+    for name in ("compressor", "z1_posterior", "z1_prior", "decoder"):
+        steps = []
+        for p in getattr(model, name).parameters():
+            st = opt.state.get(p)
+            if not st:  # no update yet
+                continue
+            t = float(st["step"])
+            m_hat = st["exp_avg"] / (1 - beta1**t)
+            v_hat = st["exp_avg_sq"] / (1 - beta2**t)
+            steps.append((m_hat.abs() / (v_hat.sqrt() + eps)).flatten())
+        out[f"{name} step/lr"] = torch.cat(steps).median().item() if steps else float("nan")
+    return out
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("run", type=Path)
@@ -126,10 +156,18 @@ def main() -> None:
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     p.add_argument("--init-seed", type=int, default=None)
     p.add_argument("--replay-only", action="store_true")
+    p.add_argument("--inspect", action="store_true")
     args = p.parse_args()
     if args.replay_only:
         return replay_stats(args.run)
     torch.set_num_threads(1)
+    if args.inspect:
+        agent, replay = load(args.run, {}, None, any_checkpoint=True)
+        counters = RunFolder(args.run).load_checkpoint(map_location="cpu")["counters"]
+        print(f"{args.run}: checkpoint at frame {counters['frame']}")
+        print(" ".join(f"{k} {v:.4g}" for k, v in where_it_sits(agent, replay).items()))
+        print(" ".join(f"{k} {v:.3g}" for k, v in adam_steps(agent).items()))
+        return None
     overrides = {}
     for pair in args.set:
         key, _, value = pair.partition("=")
@@ -138,20 +176,25 @@ def main() -> None:
     print(f"{args.run} {overrides or ''} init-seed {args.init_seed}")
     print(" ".join(f"{k} {v:.4g}" for k, v in where_it_sits(agent, replay).items()))
     sums: dict[str, float] = {}
+    kl_max = 0.0
     start = time.time()
     for i in range(args.updates):
-        for key, value in agent.pretrain(replay, i).items():
+        terms = agent.pretrain(replay, i)
+        kl_max = max(kl_max, float(terms["kl"]))
+        for key, value in terms.items():
             sums[key] = sums.get(key, 0.0) + float(value)
         if (i + 1) % args.every == 0:
             m = {k: v / args.every for k, v in sums.items()}
             sums = {}
             print(
-                f"update {i + 1}: kl {m['kl']:.1f} image_mse {m['image_mse']:.6f} "
-                f"reward_ll {m['reward_log_likelihood']:.2f} "
+                f"update {i + 1}: kl {m['kl']:.1f} (largest {kl_max:.3g}) "
+                f"image_mse {m['image_mse']:.6f} reward_ll {m['reward_log_likelihood']:.2f} "
                 f"({(time.time() - start) / (i + 1):.2f} s an update)",
                 flush=True,
             )
+            kl_max = 0.0
     print(" ".join(f"{k} {v:.4g}" for k, v in where_it_sits(agent, replay).items()))
+    print(" ".join(f"{k} {v:.3g}" for k, v in adam_steps(agent).items()))
 
 
 if __name__ == "__main__":

@@ -191,6 +191,26 @@ def test_the_kl_warmup_weighs_only_pretrainings_first_updates():
     )  # fmt: skip
 
 
+def test_the_model_lr_warms_up_over_pretrainings_first_updates():
+    agent = make_agent(pretrain_updates=5, model_lr_warmup_updates=4)
+    lr = agent.cfg.model_lr
+    assert [agent.model_lr(i) for i in range(6)] == pytest.approx(
+        [lr / 4, lr / 2, 3 * lr / 4, lr, lr, lr]
+    )
+    assert make_agent().model_lr(0) == lr  # no warm-up: the reference's lr from the start
+    replay = random_replay()
+    for i in range(5):
+        agent.pretrain(replay, i)
+        # the update just taken used the warm-up's lr; the online updates keep the last one
+        assert agent.model_opt.param_groups[0]["lr"] == pytest.approx(agent.model_lr(i))
+    before = [p.detach().clone() for p in agent.nets.model.parameters()]
+    agent.update(replay, 5)
+    assert agent.model_opt.param_groups[0]["lr"] == lr
+    assert any(not torch.equal(a, b) for a, b in zip(before, agent.nets.model.parameters()))
+    # the other optimizers are untouched by the model's schedule
+    assert all(g["lr"] == agent.cfg.lr for g in agent.critic_opt.param_groups)
+
+
 # -- gradients
 
 
@@ -371,6 +391,10 @@ def test_presets_and_task_overrides():
     assert (cpu.seed_steps, cpu.pretrain_updates) == (2500, 3000)
     assert a.pretrain_batch_size is None is cpu.pretrain_batch_size  # the model's batch
     assert a.kl_warmup_updates == cpu.kl_warmup_updates == 0  # Eq. 7's KL weight throughout
+    # cpu: the model's lr warms up (Adam's first steps at 1e-3 spike the KL, docs/slac.md)
+    assert (a.model_lr_warmup_updates, cpu.model_lr_warmup_updates) == (0, 1000)
+    # cpu: the target critic at DrQ's 0.01, for repeat 8's half the updates a frame
+    assert (a.tau, cpu.tau) == (0.005, 0.01)
     assert paper.agent.init_log_alpha == 0.0 and cpu.init_log_alpha == pytest.approx(math.log(0.1))
     # the faster model the cpu schedule needs to reach the cart (docs/slac.md)
     assert cpu.model_lr == 1e-3 and cpu.decoder_std == pytest.approx(math.sqrt(0.004))
@@ -386,6 +410,7 @@ def test_presets_and_task_overrides():
         ("frame_stack=3", "frame_stack=3"),
         ("model_batch_size=512", "model_batch_size=512"),
         ("kl_warmup_updates=6", "kl_warmup_updates=6"),  # debug pretrains for 5
+        ("model_lr_warmup_updates=-1", "model_lr_warmup_updates=-1"),
         ("pretrain_batch_size=0", "pretrain_batch_size=0"),
     ],
 )
