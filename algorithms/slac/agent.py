@@ -93,8 +93,8 @@ class SLACConfig:
     """The model's learning rate rises linearly from model_lr / N to model_lr over its first
     N = this many model-only updates, then stays (0: model_lr from the first update, the
     reference's). Adam's first steps move every weight by about its learning rate whatever
-    the gradient's size; at 1e-3 that drives both of z1's stds to their 1e-5 floor within 5
-    updates, and the KL's spike (1e10 nats) leaves Adam's second moments of the compressor
+    the gradient's size; at 1e-3 that drives z1's stds to their 1e-5 floor within its first
+    updates, and the KL's spike (5.8e10 nats on seed 0) leaves Adam's second moments of the compressor
     and the filter so large that they barely move for thousands of updates: the model
     stays on the mean image (docs/slac.md#the-kl-spike). The warm-up of Goyal et al. (2017)
     and Liu et al. (2020, RAdam's analysis of the same early steps)."""
