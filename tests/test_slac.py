@@ -211,6 +211,28 @@ def test_the_model_lr_warms_up_over_pretrainings_first_updates():
     assert all(g["lr"] == agent.cfg.lr for g in agent.critic_opt.param_groups)
 
 
+def test_further_sac_updates_of_a_step_leave_the_model_alone():
+    agent = make_agent(sac_updates_per_step=3)
+    replay = random_replay()
+    metrics = agent.update(replay, 1)
+    assert set(metrics) == set(agent.metrics)
+
+    def steps(opt):
+        return {int(s["step"]) for s in opt.state.values()}
+
+    # one model step, three of the critic, the actor and the temperature
+    assert steps(agent.model_opt) == {1}
+    assert steps(agent.critic_opt) == steps(agent.actor_opt) == steps(agent.alpha_opt) == {3}
+    # a further update draws its own batch and keeps the model's weights where they were
+    one = make_agent(sac_updates_per_step=1)
+    one.update(random_replay(), 1)
+    model = one.nets.model.state_dict()
+    assert all(torch.equal(v, agent.nets.model.state_dict()[k]) for k, v in model.items())
+    assert not torch.equal(
+        one.nets.critic.state_dict()["q1.0.weight"], agent.nets.critic.state_dict()["q1.0.weight"]
+    )
+
+
 # -- gradients
 
 
@@ -386,10 +408,13 @@ def test_presets_and_task_overrides():
     assert resolve("slac", "dmc/walker-walk", 0, "paper").action_repeat == 2
     cpu = resolve("slac", TASK, 0, "cpu").agent
     assert (cpu.depth, cpu.z2_dim, cpu.latent_hidden, cpu.batch_size, cpu.model_batch_size) == (
-        16, 128, 128, 64, 32,
+        16, 128, 128, 32, 16,
     )  # fmt: skip
+    # cpu: two SAC updates a step (the reference's one a 4 frames at repeat 8)
+    assert (a.sac_updates_per_step, cpu.sac_updates_per_step) == (1, 2)
     assert (cpu.seed_steps, cpu.pretrain_updates) == (2500, 3000)
-    assert a.pretrain_batch_size is None is cpu.pretrain_batch_size  # the model's batch
+    # paper: model-only updates on the model's batch; cpu: on 32, online on 16
+    assert (a.pretrain_batch_size, cpu.pretrain_batch_size) == (None, 32)
     assert a.kl_warmup_updates == cpu.kl_warmup_updates == 0  # Eq. 7's KL weight throughout
     # cpu: the model's lr warms up (Adam's first steps at 1e-3 spike the KL, docs/slac.md)
     assert (a.model_lr_warmup_updates, cpu.model_lr_warmup_updates) == (0, 1000)
@@ -412,6 +437,7 @@ def test_presets_and_task_overrides():
         ("kl_warmup_updates=6", "kl_warmup_updates=6"),  # debug pretrains for 5
         ("model_lr_warmup_updates=-1", "model_lr_warmup_updates=-1"),
         ("pretrain_batch_size=0", "pretrain_batch_size=0"),
+        ("sac_updates_per_step=0", "sac_updates_per_step=0"),
     ],
 )
 def test_bad_settings_fail_with_one_line(cli, tmp_path, setting, message):

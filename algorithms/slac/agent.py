@@ -104,6 +104,12 @@ class SLACConfig:
     """Discount gamma."""
     tau: float = 0.005
     """Soft update rate of the target critic, every update."""
+    sac_updates_per_step: int = 1
+    """SAC updates (critic, actor, temperature, target) an agent step takes, each on a batch
+    of its own; the first one of a step also carries the model's update, the others read the
+    model through no_grad (1: the reference's one model and one SAC update a step,
+    `train_steps_per_iteration`). At the task table's repeat of 8 on cartpole, 2 give the SAC
+    the reference's updates per frame at its repeat of 4 while the model keeps one a step."""
     critic_loss_weight: float = 0.5
     """The critic loss is weight * (MSE_1 + MSE_2) (`mean_squared_error, weights=0.5`)."""
     init_log_alpha: float = 0.0
@@ -138,6 +144,7 @@ class SLACConfig:
             "model_lr",
             "lr",
             "tau",
+            "sac_updates_per_step",
             "replay_capacity",
         )
         if self.render_size != IMAGE_SIZE:
@@ -168,29 +175,32 @@ class SLACConfig:
 
 PRESETS: dict[str, dict] = {
     "paper": {},
-    # cpu: the model at half depth with z2 and its MLPs at 128, SAC batch 64 with the
-    # reference's model batch of 32, and a schedule of 2500 seed steps (20 random cartpole
-    # episodes) and 3000 model-only updates where the reference has 10k and 100k (about a
-    # day on 2 cores), at the task table's action repeat (PRESET_TASK_OVERRIDES). So few
-    # model updates reach the cart and the pole only at a faster model (lr 1e-3) with the
-    # decoder variance at 0.004, the published sweep's smallest; at the reference's lr and
-    # variance, or with a model batch of 16, the decoder draws the background alone
-    # (docs/slac.md#the-cpu-presets-model). The temperature starts at 0.1 (DrQ's) where the
-    # reference's starts at 1: at lr 3e-4 it took the second pilot's 6600 SAC updates to
-    # fall to 0.15, a policy near uniform for half of the budget (docs/slac.md). Seed 0's
-    # model stays on the mean image through these 3000 model-only updates; neither a KL
-    # warm-up nor 64 windows an update (`pretrain_batch_size`) gives every seed's model
-    # the objects within the same cost (docs/slac.md#seed-0s-pretraining-rerun): its first
-    # Adam steps at lr 1e-3 collapse z1's stds and the KL's spike freezes the compressor
-    # (docs/slac.md#the-kl-spike), so the model's lr warms up over the first 1000 updates.
-    # The target critic's rate is 0.01 (DrQ's) for the reference's 0.005 at half the
-    # updates a frame (repeat 8 against SLAC's 4): the same averaging horizon in frames.
+    # cpu: the model at half depth with z2 and its MLPs at 128, and a schedule of 2500 seed
+    # steps (20 random cartpole episodes) and 3000 model-only updates where the reference
+    # has 10k and 100k (about a day on 2 cores), at the task table's action repeat
+    # (PRESET_TASK_OVERRIDES). So few model updates reach the cart and the pole only at a
+    # faster model (lr 1e-3) with the decoder variance at 0.004, the published sweep's
+    # smallest; at the reference's lr and variance the decoder draws the background alone
+    # (docs/slac.md#the-cpu-presets-model). Adam's first steps at lr 1e-3 collapse z1's stds
+    # and the KL's spike freezes the compressor (docs/slac.md#the-kl-spike), so the model's
+    # lr warms up over the first 1000 updates. Since 2026-12-23 (late) the model's online
+    # updates take 16 windows (the issue's `cpu` value), which halves an update's cost
+    # (docs/benchmarks.md); its model-only updates keep the 32 with which both pilot seeds'
+    # models reached the objects (16 drew the background alone in probes before the
+    # warm-up). The SAC takes two updates an agent step on 32 windows each: at repeat 8,
+    # the reference's one SAC update every 4 frames, on the windows of one update on 64. The
+    # temperature starts at 0.1 (DrQ's) where the reference's starts at 1: at lr 3e-4 it took
+    # the second pilot's 6600 SAC updates to fall to 0.15, a policy near uniform for half of
+    # the budget (docs/slac.md). The target critic's rate is 0.01 (DrQ's; the reference's
+    # 0.005).
     "cpu": {
         "depth": 16,
         "z2_dim": 128,
         "latent_hidden": 128,
-        "batch_size": 64,
-        "model_batch_size": 32,
+        "batch_size": 32,
+        "model_batch_size": 16,
+        "pretrain_batch_size": 32,
+        "sac_updates_per_step": 2,
         "model_lr": 1e-3,
         "decoder_std": math.sqrt(0.004),
         "seed_steps": 2500,
@@ -432,23 +442,30 @@ class SLACAgent:
         n = self.cfg.kl_warmup_updates
         return 1.0 if i >= n else (i + 1) / n
 
-    def losses(self, w: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+    def losses(
+        self, w: dict[str, torch.Tensor], model_loss: bool = True
+    ) -> dict[str, torch.Tensor]:
         """The four losses of one update from the current weights; each reaches only its own
-        parameters (model, critic, actor, log alpha). Also the metrics' tensors."""
+        parameters (model, critic, actor, log alpha). Also the metrics' tensors. Without
+        `model_loss` (a step's further SAC updates), the model only encodes, under no_grad,
+        and the model's terms are left out."""
         cfg, nets, model = self.cfg, self.nets, self.nets.model
-        m = cfg.model_batch_size
+        m = cfg.model_batch_size if model_loss else 0
         images, action = w["images"], w["action"]
+        terms: dict[str, torch.Tensor] = {}
         # The model's windows are the batch's first m: their features and filter samples
         # carry the model's gradient, and serve the SAC losses detached, as the rest.
-        feat_m = model.compressor(images[:m])
-        post_m = model.posterior(feat_m, action[:m])
-        model_loss, terms = model.loss(images[:m], action[:m], w["reward"][:m], feat_m, post_m)
-        feats, z = feat_m.detach(), post_m.z.detach()
+        if m:
+            feat_m = model.compressor(images[:m])
+            post_m = model.posterior(feat_m, action[:m])
+            _, terms = model.loss(images[:m], action[:m], w["reward"][:m], feat_m, post_m)
+            feats, z = feat_m.detach(), post_m.z.detach()
         if m < images.shape[0]:
             with torch.no_grad():
                 feat_r = model.compressor(images[m:])
-                feats = torch.cat([feats, feat_r])
-                z = torch.cat([z, model.posterior(feat_r, action[m:]).z])
+                z_r = model.posterior(feat_r, action[m:]).z
+            feats = torch.cat([feats, feat_r]) if m else feat_r
+            z = torch.cat([z, z_r]) if m else z_r
         h, next_h = sac_actor_inputs(feats, action)
         z_t, z_next, a_t = z[:, -2], z[:, -1], action[:, -1]
         alpha = nets.alpha.detach()
@@ -480,14 +497,25 @@ class SLACAgent:
         }
 
     def update(self, replay: Replay, step: int) -> dict[str, float]:
-        out = self.losses(self.window(replay, self.cfg.batch_size))
-        for opt in self.optimizers.values():
-            opt.zero_grad(set_to_none=True)
+        """One agent step's updates: the model's and the first SAC update on one batch, then
+        `sac_updates_per_step` - 1 SAC updates on batches of their own. The metrics are the
+        first update's."""
+        metrics = self._step(self.window(replay, self.cfg.batch_size), model_loss=True)
+        for _ in range(self.cfg.sac_updates_per_step - 1):
+            self._step(self.window(replay, self.cfg.batch_size), model_loss=False)
+        return metrics
+
+    def _step(self, w: dict[str, torch.Tensor], model_loss: bool) -> dict[str, torch.Tensor]:
+        out = self.losses(w, model_loss)
+        names = list(self.optimizers) if model_loss else ["critic", "actor", "alpha"]
+        for name in names:
+            self.optimizers[name].zero_grad(set_to_none=True)
         # The parameter sets are disjoint and each loss reaches only its own (see `losses`),
         # so one backward pass of the sum gives every optimizer its loss's gradient.
-        (out["model_loss"] + out["critic_loss"] + out["actor_loss"] + out["alpha_loss"]).backward()
-        for opt in self.optimizers.values():
-            opt.step()
+        total = out["critic_loss"] + out["actor_loss"] + out["alpha_loss"]
+        (total + out["model_loss"] if model_loss else total).backward()
+        for name in names:
+            self.optimizers[name].step()
         soft_update(self.nets.critic, self.nets.target_critic, self.cfg.tau)
         metrics = {k: v.detach() for k, v in out.items()}
         metrics["alpha"] = self.nets.alpha.detach()
