@@ -517,3 +517,27 @@ def test_the_bottleneck_control_is_slacs_first_step_elbo_on_one_frame():
     torch.testing.assert_close(
         control.loss(det, x, variance), ((out - x) ** 2).sum((1, 2, 3)).mean()
     )
+
+
+def test_the_published_curve_script_reads_trials_and_the_bar(tmp_path, monkeypatch, capsys):
+    # The authors' CSV layout (data/slac/*.csv): a row per trial and evaluation.
+    data = tmp_path / "data" / "slac"
+    data.mkdir(parents=True)
+    head = ",domain_name,task_name,action_repeat,decoder_var,trial_id,"
+    lines = [head + "AverageReturnEvalPolicy,OriginalEnvironmentSteps,NumberOfEpisodes"]
+    curves = {"0": (200.0, 250.0, 260.0), "1": (190.0, 300.0, 212.0)}
+    for trial, returns in curves.items():
+        for i, (frames, ret) in enumerate(zip((80000, 90000, 100000), returns)):
+            lines.append(f"{i},cartpole,swingup,4.0,0.004,{trial},{ret},{frames},{frames / 1000}")
+    (data / "dm_control_cartpole_swingup_slac.csv").write_text("\n".join(lines) + "\n")
+    script = load_script("experiments/slac_published_curve.py")
+    read = script.read_curves(data / "dm_control_cartpole_swingup_slac.csv")
+    assert read[("4.0", "0.004", "1")] == {80000: 190.0, 90000: 300.0, 100000: 212.0}
+    monkeypatch.setattr("sys.argv", ["x", "--reference", str(tmp_path)])
+    script.main()
+    out = capsys.readouterr().out
+    # trial 1 is at 212 at 100k: not above 213; the lowest and the medians per frame
+    assert "2 trials; lowest 190 250 212; median 195 275 236; 1 of 2 above 213" in out
+    monkeypatch.setattr("sys.argv", ["x", "--reference", str(tmp_path), "--task", "walker_run"])
+    with pytest.raises(SystemExit, match="no data/slac/dm_control_walker_run_slac.csv"):
+        script.main()
