@@ -19,7 +19,12 @@ after, on the held-out episodes:
   as a sample): R^2 per quantity on the held-out frames.
 
 python experiments/slac_model_probe.py [--episodes 20] [--held-out 5] [--updates 2000[,N...]]
-    [--set KEY=VALUE ...] [--picture PATH]
+    [--set KEY=VALUE ...] [--picture PATH] [--checkpoint RUN]
+
+`--checkpoint RUN`: measure a run's model as its last checkpoint holds it (its config.json's
+agent settings; no updates here), on random play of its seed. The read-outs include the
+pole's angular velocity, which a single frame cannot give and the filter's z_T can; a third
+read-out is from the features of the frame and the one before it, side by side.
 """
 
 from __future__ import annotations
@@ -36,15 +41,16 @@ import torch  # noqa: E402
 from algorithms.common.replay import Replay  # noqa: E402
 from algorithms.slac.agent import SLACAgent  # noqa: E402
 from harness.config import parse_overrides, resolve  # noqa: E402
+from harness.store import RunFolder  # noqa: E402
 from tasks import make_env  # noqa: E402
 
 TASK = "dmc/cartpole-swingup"
-QUANTITIES = ("cart x", "cos angle", "sin angle")
+QUANTITIES = ("cart x", "cos angle", "sin angle", "angular velocity")
 
 
 def collect(episodes: int, seed: int, action_repeat: int):
     """Each episode's frames (n + 1, 1, 3, 64, 64), actions (n, 1), rewards (n,) and the
-    states (n + 1, 3) of its frames."""
+    states (n + 1, 4) of its frames."""
     env = make_env(TASK, seed=seed, render_size=64, frame_stack=1, action_repeat=action_repeat)
     rng = np.random.default_rng(seed)
     out = []
@@ -53,8 +59,8 @@ def collect(episodes: int, seed: int, action_repeat: int):
         frames, actions, rewards, states = [obs], [], [], []
 
         def state():
-            qpos = env.physics.data.qpos
-            return [qpos[0], np.cos(qpos[1]), np.sin(qpos[1])]
+            qpos, qvel = env.physics.data.qpos, env.physics.data.qvel
+            return [qpos[0], np.cos(qpos[1]), np.sin(qpos[1]), qvel[1]]
 
         states.append(state())
         done = False
@@ -161,6 +167,25 @@ def filter_readout_r2(agent: SLACAgent, train, held_out) -> np.ndarray:
     return _fit_r2(design(train), design(held_out))
 
 
+def pair_readout_r2(agent: SLACAgent, train, held_out) -> np.ndarray:
+    """R^2 of the same read-out from the compressor's features of a frame and the one
+    before it, concatenated (part of what the actor reads), on the filter read-out's rows."""
+    t_len = agent.cfg.sequence_length
+    compressor = agent.nets.model.compressor
+
+    def design(episodes):
+        feats, states = [], []
+        for frames, _, _, state in episodes:
+            with torch.no_grad():
+                f = compressor(torch.as_tensor(frames[:, 0]).float() / 255.0).numpy()
+            feats.append(np.concatenate([f[t_len - 1 : -1], f[t_len:]], axis=1))
+            states.append(state[t_len:])
+        x = np.concatenate(feats)
+        return np.concatenate([x, np.ones((len(x), 1))], axis=1), np.concatenate(states)
+
+    return _fit_r2(design(train), design(held_out))
+
+
 def main() -> None:
     p = argparse.ArgumentParser()
     p.add_argument("--episodes", type=int, default=20)
@@ -171,6 +196,7 @@ def main() -> None:
         help="N or N1,N2,...: measure after each (default: the preset's pretrain_updates)",
     )
     p.add_argument("--preset", default="cpu")
+    p.add_argument("--checkpoint", default=None, help="a run folder: measure its checkpoint")
     p.add_argument("--windows", type=int, default=64, help="held-out windows for the ELBO terms")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=1)
@@ -191,6 +217,10 @@ def main() -> None:
     overrides = parse_overrides(args.set)
     run_cfg = resolve("slac", TASK, args.seed, args.preset, overrides=overrides)
     cfg = run_cfg.agent
+    if args.checkpoint:
+        folder = RunFolder(args.checkpoint)
+        saved = folder.config()
+        cfg = type(cfg)(**saved["agent"])
     text = str(cfg.pretrain_updates) if args.updates is None else args.updates
     milestones = sorted(int(n) for n in text.split(","))
 
@@ -213,6 +243,9 @@ def main() -> None:
 
     torch.manual_seed(args.seed)
     agent = SLACAgent(cfg, (1, 3, 64, 64), 1, torch.device("cpu"))
+    if args.checkpoint:
+        agent.load_state_dict(folder.load_checkpoint(map_location="cpu")["agent"])
+        milestones = []
     w = windows(held_out, cfg.sequence_length, args.windows, args.seed)
 
     pictures = []
@@ -225,6 +258,7 @@ def main() -> None:
             elbo_terms(agent, w),
             readout_r2(agent, train, held_out),
             filter_readout_r2(agent, train, held_out),
+            pair_readout_r2(agent, train, held_out),
         )
 
     points = [measure(0)]
@@ -242,7 +276,8 @@ def main() -> None:
         columns = [x for picture in pictures for x in (picture, gap)][:-1]
         Image.fromarray(np.concatenate(columns, 1)).save(args.picture)
 
-    print(f"{done} model-only updates ({args.preset} preset, batch {cfg.model_batch_size}, "
+    source = f"{args.checkpoint}'s checkpoint" if args.checkpoint else f"{args.preset} preset"
+    print(f"{done} model-only updates ({source}, batch {cfg.model_batch_size}, "
           f"model_lr {cfg.model_lr:g}, decoder_std {cfg.decoder_std:.4g}, "
           f"{args.threads} thread) in {seconds:.0f} s\n")  # fmt: skip
     print("| held out, after N updates | " + " | ".join(str(p[0]) for p in points) + " |")
@@ -261,6 +296,9 @@ def main() -> None:
         print(
             f"| R^2 {name}, filter's z_T | " + " | ".join(f"{p[3][k]:.3f}" for p in points) + " |"
         )
+    for k, name in enumerate(QUANTITIES):
+        cells = " | ".join(f"{p[4][k]:.3f}" for p in points)
+        print(f"| R^2 {name}, two frames' features | {cells} |")
 
 
 if __name__ == "__main__":
