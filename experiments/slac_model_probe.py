@@ -277,7 +277,8 @@ def main() -> None:
         Image.fromarray(np.concatenate(columns, 1)).save(args.picture)
 
     source = f"{args.checkpoint}'s checkpoint" if args.checkpoint else f"{args.preset} preset"
-    print(f"{done} model-only updates ({source}, batch {cfg.model_batch_size}, "
+    per_update = cfg.pretrain_batch_size or cfg.model_batch_size
+    print(f"{done} model-only updates ({source}, batch {per_update}, "
           f"model_lr {cfg.model_lr:g}, decoder_std {cfg.decoder_std:.4g}, "
           f"{args.threads} thread) in {seconds:.0f} s\n")  # fmt: skip
     print("| held out, after N updates | " + " | ".join(str(p[0]) for p in points) + " |")
