@@ -421,6 +421,8 @@ def test_presets_and_task_overrides():
     # cpu: the target critic at DrQ's 0.01, for repeat 8's half the updates a frame
     assert (a.tau, cpu.tau) == (0.005, 0.01)
     assert paper.agent.init_log_alpha == 0.0 and cpu.init_log_alpha == pytest.approx(math.log(0.1))
+    # cpu: the actor, critic and temperature at DrQ's lr (the reference's 3e-4)
+    assert (a.lr, cpu.lr) == (3e-4, 1e-3)
     # the faster model the cpu schedule needs to reach the cart (docs/slac.md)
     assert cpu.model_lr == 1e-3 and cpu.decoder_std == pytest.approx(math.sqrt(0.004))
     # cpu and debug keep the task table's repeat (cartpole 8, as DrQ's validation curve).

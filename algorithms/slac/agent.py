@@ -192,7 +192,10 @@ PRESETS: dict[str, dict] = {
     # temperature starts at 0.1 (DrQ's) where the reference's starts at 1: at lr 3e-4 it took
     # the second pilot's 6600 SAC updates to fall to 0.15, a policy near uniform for half of
     # the budget (docs/slac.md). The target critic's rate is 0.01 (DrQ's; the reference's
-    # 0.005).
+    # 0.005). Since 2026-12-24 the actor, the critic and the temperature learn at DrQ's 1e-3
+    # (the reference's 3e-4): at 3e-4 the sixth pilot's policies levelled off at 164-212
+    # from 40k frames on while their Q still rose, where DrQ reaches 379 at 1e-3 on as many
+    # windows a step (docs/validation.md#slac).
     "cpu": {
         "depth": 16,
         "z2_dim": 128,
@@ -208,6 +211,7 @@ PRESETS: dict[str, dict] = {
         "model_lr_warmup_updates": 1000,
         "tau": 0.01,
         "init_log_alpha": math.log(0.1),
+        "lr": 1e-3,
     },
     "debug": {
         "depth": 4,
