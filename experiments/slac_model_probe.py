@@ -19,12 +19,16 @@ after, on the held-out episodes:
   as a sample): R^2 per quantity on the held-out frames.
 
 python experiments/slac_model_probe.py [--episodes 20] [--held-out 5] [--updates 2000[,N...]]
-    [--set KEY=VALUE ...] [--picture PATH] [--checkpoint RUN]
+    [--set KEY=VALUE ...] [--picture PATH] [--checkpoint RUN] [--mlp]
 
 `--checkpoint RUN`: measure a run's model as its last checkpoint holds it (its config.json's
 agent settings; no updates here), on random play of its seed. The read-outs include the
 pole's angular velocity, which a single frame cannot give and the filter's z_T can; a third
 read-out is from the features of the frame and the one before it, side by side.
+
+`--mlp`: the z_T and two-frame read-outs again through a small MLP (`_fit_mlp_r2`), for what
+a linear map cannot reach (a velocity from two angle estimates is a difference of
+non-linear functions of the features).
 """
 
 from __future__ import annotations
@@ -144,7 +148,56 @@ def _fit_r2(train: tuple[np.ndarray, np.ndarray], held_out: tuple[np.ndarray, np
     return 1.0 - residual / ((y - y.mean(0)) ** 2).sum(0)
 
 
-def filter_readout_r2(agent: SLACAgent, train, held_out) -> np.ndarray:
+def _fit_mlp_r2(
+    train: tuple[np.ndarray, np.ndarray], held_out: tuple[np.ndarray, np.ndarray], seed: int = 0
+) -> np.ndarray:
+    """R^2 per quantity on `held_out` of a non-linear read-out: two ReLU layers of 256 on
+    standardised features to standardised states (Adam 1e-3, minibatches of 256). The last
+    fifth of the training rows (its last episodes) picks the epoch; the held-out episodes
+    only score it."""
+    x, y = train
+    x = x[:, :-1]
+    mean, std = x.mean(0), x.std(0) + 1e-8
+    y_mean, y_std = y.mean(0), y.std(0) + 1e-8
+
+    def tensors(x: np.ndarray, y: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
+        return (
+            torch.as_tensor((x - mean) / std, dtype=torch.float32),
+            torch.as_tensor((y - y_mean) / y_std, dtype=torch.float32),
+        )
+
+    cut = int(0.8 * len(x))
+    fit_x, fit_y = tensors(x[:cut], y[:cut])
+    val_x, val_y = tensors(x[cut:], y[cut:])
+    test_x, test_y = tensors(held_out[0][:, :-1], held_out[1])
+    generator = torch.Generator().manual_seed(seed)
+    torch.manual_seed(seed)
+    net = torch.nn.Sequential(
+        torch.nn.Linear(x.shape[1], 256),
+        torch.nn.ReLU(),
+        torch.nn.Linear(256, 256),
+        torch.nn.ReLU(),
+        torch.nn.Linear(256, y.shape[1]),
+    )
+    opt = torch.optim.Adam(net.parameters(), lr=1e-3)
+    best, best_state = float("inf"), None
+    for _ in range(200):
+        for idx in torch.randperm(len(fit_x), generator=generator).split(256):
+            loss = ((net(fit_x[idx]) - fit_y[idx]) ** 2).mean()
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+        with torch.no_grad():
+            val = ((net(val_x) - val_y) ** 2).mean().item()
+        if val < best:
+            best, best_state = val, {k: v.clone() for k, v in net.state_dict().items()}
+    net.load_state_dict(best_state)
+    with torch.no_grad():
+        residual = ((net(test_x) - test_y) ** 2).sum(0).numpy()
+    return 1.0 - residual / ((test_y - test_y.mean(0)) ** 2).sum(0).numpy()
+
+
+def filter_readout_r2(agent: SLACAgent, train, held_out, fit=_fit_r2) -> np.ndarray:
     """R^2 of the same read-out from the filter's state at its means, z_T = (z1_T, z2_T), run
     over each frame's last T + 1 frames and the T actions between them: what the critic
     reads (as a sample), for every frame with T before it in its episode."""
@@ -164,10 +217,10 @@ def filter_readout_r2(agent: SLACAgent, train, held_out) -> np.ndarray:
         x = np.concatenate(feats)
         return np.concatenate([x, np.ones((len(x), 1))], axis=1), np.concatenate(states)
 
-    return _fit_r2(design(train), design(held_out))
+    return fit(design(train), design(held_out))
 
 
-def pair_readout_r2(agent: SLACAgent, train, held_out) -> np.ndarray:
+def pair_readout_r2(agent: SLACAgent, train, held_out, fit=_fit_r2) -> np.ndarray:
     """R^2 of the same read-out from the compressor's features of a frame and the one
     before it, concatenated (part of what the actor reads), on the filter read-out's rows."""
     t_len = agent.cfg.sequence_length
@@ -183,7 +236,7 @@ def pair_readout_r2(agent: SLACAgent, train, held_out) -> np.ndarray:
         x = np.concatenate(feats)
         return np.concatenate([x, np.ones((len(x), 1))], axis=1), np.concatenate(states)
 
-    return _fit_r2(design(train), design(held_out))
+    return fit(design(train), design(held_out))
 
 
 def main() -> None:
@@ -200,6 +253,11 @@ def main() -> None:
     p.add_argument("--windows", type=int, default=64, help="held-out windows for the ELBO terms")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=1)
+    p.add_argument(
+        "--mlp",
+        action="store_true",
+        help="also read the states out of z_T and two frames' features with a small MLP",
+    )
     p.add_argument(
         "--picture",
         default=None,
@@ -259,6 +317,8 @@ def main() -> None:
             readout_r2(agent, train, held_out),
             filter_readout_r2(agent, train, held_out),
             pair_readout_r2(agent, train, held_out),
+            filter_readout_r2(agent, train, held_out, _fit_mlp_r2) if args.mlp else None,
+            pair_readout_r2(agent, train, held_out, _fit_mlp_r2) if args.mlp else None,
         )
 
     points = [measure(0)]
@@ -300,6 +360,11 @@ def main() -> None:
     for k, name in enumerate(QUANTITIES):
         cells = " | ".join(f"{p[4][k]:.3f}" for p in points)
         print(f"| R^2 {name}, two frames' features | {cells} |")
+    if args.mlp:
+        for column, source in ((5, "filter's z_T"), (6, "two frames' features")):
+            for k, name in enumerate(QUANTITIES):
+                cells = " | ".join(f"{p[column][k]:.3f}" for p in points)
+                print(f"| R^2 {name}, {source}, MLP | {cells} |")
 
 
 if __name__ == "__main__":
