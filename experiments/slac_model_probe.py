@@ -43,6 +43,7 @@ import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
 from algorithms.common.replay import Replay  # noqa: E402
+from algorithms.common.sac import mlp  # noqa: E402
 from algorithms.slac.agent import SLACAgent  # noqa: E402
 from harness.config import parse_overrides, resolve  # noqa: E402
 from harness.store import RunFolder  # noqa: E402
@@ -172,13 +173,7 @@ def _fit_mlp_r2(
     test_x, test_y = tensors(held_out[0][:, :-1], held_out[1])
     generator = torch.Generator().manual_seed(seed)
     torch.manual_seed(seed)
-    net = torch.nn.Sequential(
-        torch.nn.Linear(x.shape[1], 256),
-        torch.nn.ReLU(),
-        torch.nn.Linear(256, 256),
-        torch.nn.ReLU(),
-        torch.nn.Linear(256, y.shape[1]),
-    )
+    net = mlp(x.shape[1], 256, y.shape[1])
     opt = torch.optim.Adam(net.parameters(), lr=1e-3)
     best, best_state = float("inf"), None
     for _ in range(200):
