@@ -249,8 +249,9 @@ def grads(module: nn.Module) -> list[torch.Tensor | None]:
         ("alpha_loss", "log_alpha"),
     ],
 )
-def test_each_loss_reaches_only_its_own_parameters(loss, owner):
-    agent = make_agent(action_dim=2)
+@pytest.mark.parametrize("critic_input", ["latent", "latent_history"])
+def test_each_loss_reaches_only_its_own_parameters(loss, owner, critic_input):
+    agent = make_agent(action_dim=2, critic_input=critic_input)
     replay = random_replay(action_dim=2)
     out = agent.losses(agent.window(replay, agent.cfg.batch_size))
     nets = agent.nets
@@ -305,24 +306,36 @@ def test_a_model_only_update_samples_its_own_batch_of_windows(pretrain_batch, wi
     assert seen == [windows, agent.cfg.batch_size]  # online: the SAC batch, the model's first 4
 
 
-def test_the_critic_reads_the_filters_last_two_samples_and_the_last_transition():
-    agent = make_agent()
+@pytest.mark.parametrize("critic_input", ["latent", "latent_history"])
+def test_the_critic_reads_the_filters_last_two_samples_and_the_last_transition(critic_input):
+    agent = make_agent(critic_input=critic_input)
     replay = random_replay()
     w = agent.window(replay, agent.cfg.batch_size)
     seen = {}
-    critic = agent.nets.critic
-    forward = critic.forward
+    critic, target = agent.nets.critic, agent.nets.target_critic
+    for name, net in (("online", critic), ("target", target)):
+        forward = net.forward
 
-    def spy(z, a):
-        seen.setdefault("online", (z.clone(), a.clone()))
-        return forward(z, a)
+        def spy(z, a, name=name, forward=forward):
+            seen.setdefault(name, (z.clone(), a.clone()))
+            return forward(z, a)
 
-    critic.forward = spy
+        net.forward = spy
     agent.losses(w)
     z, a = seen["online"]
     cfg = agent.cfg
-    assert z.shape == (cfg.batch_size, cfg.z1_dim + cfg.z2_dim)
+    latent = cfg.z1_dim + cfg.z2_dim
     assert torch.equal(a, w["action"][:, -1])
+    if critic_input == "latent":
+        assert z.shape == (cfg.batch_size, latent)
+        return
+    # the ablation: z_T-1 with the history the actor acted on, z_T with the next one
+    with torch.no_grad():
+        feats = agent.nets.model.compressor(w["images"])
+    h, next_h = sac_actor_inputs(feats, w["action"])
+    assert z.shape == (cfg.batch_size, latent + h.shape[1])
+    assert torch.allclose(z[:, latent:], h, atol=1e-6)
+    assert torch.allclose(seen["target"][0][:, latent:], next_h, atol=1e-6)
 
 
 # -- the actor's input and the history it acts on
@@ -440,6 +453,7 @@ def test_presets_and_task_overrides():
         ("model_lr_warmup_updates=-1", "model_lr_warmup_updates=-1"),
         ("pretrain_batch_size=0", "pretrain_batch_size=0"),
         ("sac_updates_per_step=0", "sac_updates_per_step=0"),
+        ("critic_input=history", "valid choices: latent, latent_history"),
     ],
 )
 def test_bad_settings_fail_with_one_line(cli, tmp_path, setting, message):

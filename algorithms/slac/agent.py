@@ -55,6 +55,7 @@ from algorithms.protocol import VIEW_MODES, check_choice, check_positive, view_b
 from algorithms.slac.model import LatentModel
 
 IMAGE_SIZE = 64  # the compressor's last 4x4 'VALID' conv expects 64 px (4 stride-2 convs)
+CRITIC_INPUTS = ("latent", "latent_history")
 
 
 @dataclass(frozen=True)
@@ -125,6 +126,12 @@ class SLACConfig:
     updates, then stays at 1 (0: Eq. 7's weight of 1 throughout, the reference's). A VAE's
     warm-up (Sønderby et al., 2016), not SLAC's; off in every preset
     (docs/slac.md#seed-0s-pretraining-rerun)."""
+    critic_input: str = "latent"
+    """What the critic reads beside the action: 'latent', the filter's sample z = (z1, z2)
+    (SLAC's Eq. 8, every preset), or 'latent_history', z and the actor's input (the last T
+    frames' features and T - 1 actions, detached like z). The second is not SLAC: a
+    diagnostic ablation that gives the critic the pole's velocity, which the `cpu` preset's
+    z_T hardly carries (docs/slac.md#what-the-critic-reads)."""
     views: str = "stack"
     """How the task's views are consumed: 'stack' them along channels (every camera is
     decoded) or keep the 'first'."""
@@ -171,6 +178,7 @@ class SLACConfig:
                     f"[0, pretrain_updates={self.pretrain_updates}]"
                 )
         check_choice(self, "views", VIEW_MODES)
+        check_choice(self, "critic_input", CRITIC_INPUTS)
 
 
 PRESETS: dict[str, dict] = {
@@ -296,8 +304,12 @@ class SLACNets(nn.Module):
             cfg.decoder_std,
         )
         t, f = cfg.sequence_length, self.model.compressor.feature_dim
-        self.actor = SLACActor(t * f + (t - 1) * action_dim, action_dim, cfg.hidden_dim)
-        self.critic = DoubleQ(cfg.z1_dim + cfg.z2_dim, action_dim, cfg.hidden_dim)
+        actor_dim = t * f + (t - 1) * action_dim
+        self.actor = SLACActor(actor_dim, action_dim, cfg.hidden_dim)
+        critic_dim = cfg.z1_dim + cfg.z2_dim
+        if cfg.critic_input == "latent_history":
+            critic_dim += actor_dim
+        self.critic = DoubleQ(critic_dim, action_dim, cfg.hidden_dim)
         self.critic.apply(glorot_init)  # tf-agents' CriticNetwork, Glorot-uniform throughout
         self.target_critic = copy.deepcopy(self.critic).requires_grad_(False)
         self.log_alpha = nn.Parameter(torch.tensor(float(cfg.init_log_alpha)))
@@ -472,6 +484,8 @@ class SLACAgent:
             z = torch.cat([z, z_r]) if m else z_r
         h, next_h = sac_actor_inputs(feats, action)
         z_t, z_next, a_t = z[:, -2], z[:, -1], action[:, -1]
+        if cfg.critic_input == "latent_history":  # the ablation; SLAC's critic reads z alone
+            z_t, z_next = torch.cat([z_t, h], dim=-1), torch.cat([z_next, next_h], dim=-1)
         alpha = nets.alpha.detach()
 
         with torch.no_grad():
