@@ -453,7 +453,7 @@ def test_presets_and_task_overrides():
         ("model_lr_warmup_updates=-1", "model_lr_warmup_updates=-1"),
         ("pretrain_batch_size=0", "pretrain_batch_size=0"),
         ("sac_updates_per_step=0", "sac_updates_per_step=0"),
-        ("critic_input=history", "valid choices: latent, latent_history"),
+        ("critic_input=history", "critic_input='history'; valid choices: latent, latent_history"),
     ],
 )
 def test_bad_settings_fail_with_one_line(cli, tmp_path, setting, message):
