@@ -211,6 +211,23 @@ def test_the_model_lr_warms_up_over_pretrainings_first_updates():
     assert all(g["lr"] == agent.cfg.lr for g in agent.critic_opt.param_groups)
 
 
+def test_online_model_lr_takes_over_from_pretrainings_rate_at_the_first_online_update():
+    agent = make_agent(pretrain_updates=3, model_lr=1e-3, online_model_lr=1e-4)
+    replay = random_replay()
+    for i in range(3):
+        agent.pretrain(replay, i)
+        assert agent.model_opt.param_groups[0]["lr"] == 1e-3
+    before = [p.detach().clone() for p in agent.nets.model.parameters()]
+    agent.update(replay, 3)
+    assert agent.model_opt.param_groups[0]["lr"] == 1e-4
+    # Adam's first steps move a weight by about its lr: the online step is the slower one
+    moved = max((a - b).abs().max().item() for a, b in zip(agent.nets.model.parameters(), before))
+    assert 0 < moved < 2e-4
+    assert all(g["lr"] == agent.cfg.lr for g in agent.critic_opt.param_groups)
+    with pytest.raises(ValueError, match=r"online_model_lr=0\.0 must be > 0"):
+        make_agent(online_model_lr=0.0)
+
+
 def test_further_sac_updates_of_a_step_leave_the_model_alone():
     agent = make_agent(sac_updates_per_step=3)
     replay = random_replay()

@@ -99,6 +99,12 @@ class SLACConfig:
     and the filter so large that they barely move for thousands of updates: the model
     stays on the mean image (docs/slac.md#the-kl-spike). The warm-up of Goyal et al. (2017)
     and Liu et al. (2020, RAdam's analysis of the same early steps)."""
+    online_model_lr: float | None = None
+    """The model's learning rate in its online updates, after pretraining (None: model_lr,
+    the reference's one rate throughout). A faster model_lr that takes a short pretraining to
+    the cart and the pole can, online, keep refitting single frames: it lets the `cpu`
+    preset return to the reference's 1e-4 once the model is through
+    (docs/slac.md#a-slower-model-online)."""
     lr: float = 3e-4
     """Adam learning rate of the actor, the critic and the temperature."""
     discount: float = 0.99
@@ -160,6 +166,8 @@ class SLACConfig:
             )
         if self.frame_stack != 1:
             raise ValueError(f"frame_stack={self.frame_stack}: SLAC reads single frames (1)")
+        if self.online_model_lr is not None and not self.online_model_lr > 0:
+            raise ValueError(f"online_model_lr={self.online_model_lr} must be > 0 (or None)")
         if self.pretrain_batch_size is not None and self.pretrain_batch_size < 1:
             raise ValueError(f"pretrain_batch_size={self.pretrain_batch_size} must be >= 1")
         if self.model_batch_size > self.batch_size:
@@ -448,7 +456,7 @@ class SLACAgent:
     def model_lr(self, i: int) -> float:
         """The model's learning rate at the i-th (0-based) pretraining update: model_lr *
         (i + 1) / N over the first N = `model_lr_warmup_updates`, model_lr after and in every
-        online update (the optimizer keeps the last value set)."""
+        online update unless `online_model_lr` is set (`update` sets it)."""
         n = self.cfg.model_lr_warmup_updates
         return self.cfg.model_lr * (1.0 if i >= n else (i + 1) / n)
 
@@ -518,6 +526,9 @@ class SLACAgent:
         """One agent step's updates: the model's and the first SAC update on one batch, then
         `sac_updates_per_step` - 1 SAC updates on batches of their own. The metrics are the
         first update's."""
+        if self.cfg.online_model_lr is not None:
+            for group in self.model_opt.param_groups:
+                group["lr"] = self.cfg.online_model_lr
         metrics = self._step(self.window(replay, self.cfg.batch_size), model_loss=True)
         for _ in range(self.cfg.sac_updates_per_step - 1):
             self._step(self.window(replay, self.cfg.batch_size), model_loss=False)
