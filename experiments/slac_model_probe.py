@@ -19,16 +19,22 @@ after, on the held-out episodes:
   as a sample): R^2 per quantity on the held-out frames.
 
 python experiments/slac_model_probe.py [--episodes 20] [--held-out 5] [--updates 2000[,N...]]
-    [--set KEY=VALUE ...] [--picture PATH] [--checkpoint RUN] [--mlp]
+    [--set KEY=VALUE ...] [--picture PATH] [--checkpoint RUN [--play policy]] [--mlp] [--sampled]
 
 `--checkpoint RUN`: measure a run's model as its last checkpoint holds it (its config.json's
-agent settings; no updates here), on random play of its seed. The read-outs include the
-pole's angular velocity, which a single frame cannot give and the filter's z_T can; a third
-read-out is from the features of the frame and the one before it, side by side.
+agent settings; no updates here), on random play of its seed, or with `--play policy` on
+episodes its own policy plays (sampled, as in training: the pole up, where the critic needs
+the velocity most). The read-outs include the pole's angular velocity, which a single frame
+cannot give and the filter's z_T can; a third read-out is from the features of the frame
+and the one before it, side by side.
 
 `--mlp`: the z_T and two-frame read-outs again through a small MLP (`_fit_mlp_r2`), for what
 a linear map cannot reach (a velocity from two angle estimates is a difference of
 non-linear functions of the features).
+
+`--sampled`: what the filter's noise leaves of z_T. The critic reads one sample of the filter
+where the read-outs above read its means; this adds the share of z1_T's and z2_T's variance
+that is noise (`filter_noise_share`) and, with `--mlp`, the MLP read-out from a sample.
 """
 
 from __future__ import annotations
@@ -53,15 +59,17 @@ TASK = "dmc/cartpole-swingup"
 QUANTITIES = ("cart x", "cos angle", "sin angle", "angular velocity")
 
 
-def collect(episodes: int, seed: int, action_repeat: int):
+def collect(episodes: int, seed: int, action_repeat: int, agent: SLACAgent | None = None):
     """Each episode's frames (n + 1, 1, 3, 64, 64), actions (n, 1), rewards (n,) and the
-    states (n + 1, 4) of its frames."""
+    states (n + 1, 4) of its frames. Uniform random actions, or `agent`'s own, sampled as in
+    its training episodes."""
     env = make_env(TASK, seed=seed, render_size=64, frame_stack=1, action_repeat=action_repeat)
     rng = np.random.default_rng(seed)
     out = []
     for _ in range(episodes):
         obs, _ = env.reset()
         frames, actions, rewards, states = [obs], [], [], []
+        action = None
 
         def state():
             qpos, qvel = env.physics.data.qpos, env.physics.data.qvel
@@ -70,7 +78,10 @@ def collect(episodes: int, seed: int, action_repeat: int):
         states.append(state())
         done = False
         while not done:
-            action = rng.uniform(-1.0, 1.0, 1).astype(np.float32)
+            if agent is None:
+                action = rng.uniform(-1.0, 1.0, 1).astype(np.float32)
+            else:
+                action = agent.act(obs, sample=True, first=action is None, prev_action=action)
             obs, reward, terminated, truncated, _ = env.step(action)
             done = terminated or truncated
             frames.append(obs)
@@ -192,27 +203,55 @@ def _fit_mlp_r2(
     return 1.0 - residual / ((test_y - test_y.mean(0)) ** 2).sum(0).numpy()
 
 
-def filter_readout_r2(agent: SLACAgent, train, held_out, fit=_fit_r2) -> np.ndarray:
-    """R^2 of the same read-out from the filter's state at its means, z_T = (z1_T, z2_T), run
-    over each frame's last T + 1 frames and the T actions between them: what the critic
-    reads (as a sample), for every frame with T before it in its episode."""
+def filter_states(agent: SLACAgent, episodes, sample: bool = False) -> list[np.ndarray]:
+    """The filter's state z_T = (z1_T, z2_T) run over each frame's last T + 1 frames and the
+    T actions between them, for every frame with T before it in its episode: at its means,
+    or as the critic reads it, one sample of the filter (torch's global generator)."""
     t_len = agent.cfg.sequence_length
     model = agent.nets.model
+    states = []
+    for frames, actions, _, _ in episodes:
+        with torch.no_grad():
+            f = model.compressor(torch.as_tensor(frames[:, 0]).float() / 255.0)
+            a = torch.as_tensor(actions)
+            idx = torch.arange(t_len + 1) + torch.arange(len(frames) - t_len)[:, None]
+            states.append(model.posterior(f[idx], a[idx[:, :-1]], sample=sample).z[:, -1].numpy())
+    return states
+
+
+def filter_readout_r2(
+    agent: SLACAgent, train, held_out, fit=_fit_r2, sample: bool = False, seed: int = 0
+) -> np.ndarray:
+    """R^2 of the same read-out from the filter's state z_T (`filter_states`): at its means,
+    or (`sample`) from one draw of the filter per frame, what the critic reads."""
+    t_len = agent.cfg.sequence_length
 
     def design(episodes):
-        feats, states = [], []
-        for frames, actions, _, state in episodes:
-            with torch.no_grad():
-                f = model.compressor(torch.as_tensor(frames[:, 0]).float() / 255.0)
-                a = torch.as_tensor(actions)
-                idx = torch.arange(t_len + 1) + torch.arange(len(frames) - t_len)[:, None]
-                post = model.posterior(f[idx], a[idx[:, :-1]], sample=False)
-            feats.append(post.z[:, -1].numpy())
-            states.append(state[t_len:])
-        x = np.concatenate(feats)
-        return np.concatenate([x, np.ones((len(x), 1))], axis=1), np.concatenate(states)
+        x = np.concatenate(filter_states(agent, episodes, sample))
+        y = np.concatenate([ep[3][t_len:] for ep in episodes])
+        return np.concatenate([x, np.ones((len(x), 1))], axis=1), y
 
-    return fit(design(train), design(held_out))
+    # Its own draws: the pretraining after a measurement goes on as without `--sampled`.
+    with torch.random.fork_rng():
+        torch.manual_seed(seed)
+        return fit(design(train), design(held_out))
+
+
+def filter_noise_share(agent: SLACAgent, episodes, seed: int = 0) -> tuple[float, float]:
+    """How much of what the critic reads is the filter's noise: for z1_T and z2_T apart, the
+    noise's variance (half the squared difference of two independent draws, summed over the
+    dimensions) over the samples' total variance across frames. 0: the samples are the
+    means; 1: nothing but noise."""
+    with torch.random.fork_rng():
+        torch.manual_seed(seed)
+        one = np.concatenate(filter_states(agent, episodes, sample=True))
+        two = np.concatenate(filter_states(agent, episodes, sample=True))
+    z1 = agent.cfg.z1_dim
+    shares = []
+    for part in (slice(0, z1), slice(z1, None)):
+        noise = 0.5 * ((one[:, part] - two[:, part]) ** 2).mean(0).sum()
+        shares.append(float(noise / one[:, part].var(0).sum()))
+    return shares[0], shares[1]
 
 
 def pair_readout_r2(agent: SLACAgent, train, held_out, fit=_fit_r2) -> np.ndarray:
@@ -254,6 +293,19 @@ def main() -> None:
         help="also read the states out of z_T and two frames' features with a small MLP",
     )
     p.add_argument(
+        "--play",
+        choices=("random", "policy"),
+        default="random",
+        help="who acts in the probe's episodes: uniform random actions, or (with --checkpoint) "
+        "the checkpoint's own policy, sampled",
+    )
+    p.add_argument(
+        "--sampled",
+        action="store_true",
+        help="also the share of z_T's variance that is the filter's noise, and (with --mlp) "
+        "the MLP read-out from one sample of z_T, as the critic reads it",
+    )
+    p.add_argument(
         "--picture",
         default=None,
         help="a PNG path: held-out frames above their reconstructions, a column per milestone",
@@ -277,9 +329,18 @@ def main() -> None:
     text = str(cfg.pretrain_updates) if args.updates is None else args.updates
     milestones = sorted(int(n) for n in text.split(","))
 
+    actor = None
+    if args.play == "policy":
+        if not args.checkpoint:
+            raise SystemExit("--play policy: needs --checkpoint RUN, whose agent plays")
+        torch.manual_seed(args.seed)
+        actor = SLACAgent(cfg, (1, 3, 64, 64), 1, torch.device("cpu"))
+        actor.load_state_dict(folder.load_checkpoint(map_location="cpu")["agent"])
     began = time.perf_counter()
-    train = collect(args.episodes, args.seed, run_cfg.action_repeat)
-    held_out = collect(args.held_out, args.seed + 10_000, run_cfg.action_repeat)
+    train = collect(args.episodes, args.seed, run_cfg.action_repeat, actor)
+    held_out = collect(args.held_out, args.seed + 10_000, run_cfg.action_repeat, actor)
+    returns = [float(ep[2].sum()) for ep in train + held_out]
+    print(f"{args.play} play: return {np.mean(returns):.0f} +- {np.std(returns):.0f} an episode")
     steps = len(train[0][1])
     replay = Replay(cfg.replay_capacity, 1, steps, 1, seed=args.seed)
     for frames, actions, rewards, _ in train:
@@ -314,6 +375,10 @@ def main() -> None:
             pair_readout_r2(agent, train, held_out),
             filter_readout_r2(agent, train, held_out, _fit_mlp_r2) if args.mlp else None,
             pair_readout_r2(agent, train, held_out, _fit_mlp_r2) if args.mlp else None,
+            filter_readout_r2(agent, train, held_out, _fit_mlp_r2, True, args.seed)
+            if args.mlp and args.sampled
+            else None,
+            filter_noise_share(agent, held_out, args.seed) if args.sampled else None,
         )
 
     points = [measure(0)]
@@ -360,6 +425,14 @@ def main() -> None:
             for k, name in enumerate(QUANTITIES):
                 cells = " | ".join(f"{p[column][k]:.3f}" for p in points)
                 print(f"| R^2 {name}, {source}, MLP | {cells} |")
+    if args.sampled:
+        if args.mlp:
+            for k, name in enumerate(QUANTITIES):
+                cells = " | ".join(f"{p[7][k]:.3f}" for p in points)
+                print(f"| R^2 {name}, a sample of z_T, MLP | {cells} |")
+        for k, part in enumerate(("z1_T", "z2_T")):
+            cells = " | ".join(f"{p[8][k]:.3f}" for p in points)
+            print(f"| noise's share of {part}'s variance | {cells} |")
 
 
 if __name__ == "__main__":
