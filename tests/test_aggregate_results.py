@@ -103,6 +103,9 @@ def test_a_run_without_status_but_with_curves_is_stopped(tmp_path):
     results = load_results(tmp_path)
     assert results.runs[0].state == "stopped" and kinds(results) == ["stopped"]
     assert len(results.usable) == 1
+    # how far it got is its last evaluation's frame, not 0 for the status it lacks
+    assert results.runs[0].frames_done == 30
+    assert "30/1000000 frames" in results.problems[0].message
 
 
 def test_folders_without_a_usable_config_are_reported(tmp_path):

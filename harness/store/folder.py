@@ -248,7 +248,7 @@ class RunFolder:
         ):
             state = "lost"
         algo, variant, task, seed = _identity(self.path, config, entry)
-        copied = copied if state == "done" else None
+        copied = copied if state in ("done", "stopped") else None  # a copy: its last evaluation
         frames_total = (
             ((config or {}).get("train") or {}).get("frames")
             or status.get("frames_total")
