@@ -22,7 +22,7 @@ python experiments/slac_model_probe.py [--episodes 20] [--held-out 5] [--updates
     [--set KEY=VALUE ...] [--picture PATH] [--checkpoint RUN [--play policy]] [--mlp] [--sampled]
 
 `--checkpoint RUN`: measure a run's model as its last checkpoint holds it (its config.json's
-agent settings; no updates here), on random play of its seed, or with `--play policy` on
+agent settings and action repeat; no updates here), on random play of its seed, or with `--play policy` on
 episodes its own policy plays (sampled, as in training: the pole up, where the critic needs
 the velocity most). The read-outs include the pole's angular velocity, which a single frame
 cannot give and the filter's z_T can; a third read-out is from the features of the frame
@@ -93,6 +93,23 @@ def collect(episodes: int, seed: int, action_repeat: int, agent: SLACAgent | Non
         )
     env.close()
     return out
+
+
+def play_summary(episodes) -> str:
+    """How the pole moves in the episodes: the mean |angular velocity|, the share of frames
+    with the pole within about 25 degrees of upright (cos > 0.9), and the pole's full turns an
+    episode (its unwrapped angle's net change over 2 pi): a policy that spins the pole and
+    one that swings it up and holds it can score alike."""
+    speed, upright, turns = [], [], []
+    for *_, states in episodes:
+        speed.append(np.abs(states[:, 3]).mean())
+        upright.append((states[:, 1] > 0.9).mean())
+        angle = np.unwrap(np.arctan2(states[:, 2], states[:, 1]))
+        turns.append(abs(angle[-1] - angle[0]) / (2 * np.pi))
+    return (
+        f"the pole: |angular velocity| {np.mean(speed):.2f} rad/s, upright (cos > 0.9) "
+        f"{np.mean(upright):.2f} of the frames, {np.mean(turns):.1f} full turns an episode"
+    )
 
 
 def windows(episodes, length: int, count: int, seed: int) -> dict[str, torch.Tensor]:
@@ -321,11 +338,12 @@ def main() -> None:
     torch.set_num_threads(args.threads)
     overrides = parse_overrides(args.set)
     run_cfg = resolve("slac", TASK, args.seed, args.preset, overrides=overrides)
-    cfg = run_cfg.agent
+    cfg, action_repeat = run_cfg.agent, run_cfg.action_repeat
     if args.checkpoint:
         folder = RunFolder(args.checkpoint)
         saved = folder.config()
         cfg = type(cfg)(**saved["agent"])
+        action_repeat = saved["train"]["action_repeat"]  # the run's, not the preset's
     text = str(cfg.pretrain_updates) if args.updates is None else args.updates
     milestones = sorted(int(n) for n in text.split(","))
 
@@ -337,10 +355,11 @@ def main() -> None:
         actor = SLACAgent(cfg, (1, 3, 64, 64), 1, torch.device("cpu"))
         actor.load_state_dict(folder.load_checkpoint(map_location="cpu")["agent"])
     began = time.perf_counter()
-    train = collect(args.episodes, args.seed, run_cfg.action_repeat, actor)
-    held_out = collect(args.held_out, args.seed + 10_000, run_cfg.action_repeat, actor)
+    train = collect(args.episodes, args.seed, action_repeat, actor)
+    held_out = collect(args.held_out, args.seed + 10_000, action_repeat, actor)
     returns = [float(ep[2].sum()) for ep in train + held_out]
     print(f"{args.play} play: return {np.mean(returns):.0f} +- {np.std(returns):.0f} an episode")
+    print(play_summary(train + held_out))
     steps = len(train[0][1])
     replay = Replay(cfg.replay_capacity, 1, steps, 1, seed=args.seed)
     for frames, actions, rewards, _ in train:
