@@ -22,9 +22,9 @@ python experiments/slac_model_probe.py [--episodes 20] [--held-out 5] [--updates
     [--set KEY=VALUE ...] [--picture PATH] [--checkpoint RUN [--play policy]] [--mlp] [--sampled]
 
 `--checkpoint RUN`: measure a run's model as its last checkpoint holds it (its config.json's
-agent settings and action repeat; no updates here), on random play of its seed, or with `--play policy` on
-episodes its own policy plays (sampled, as in training: the pole up, where the critic needs
-the velocity most). The read-outs include the pole's angular velocity, which a single frame
+agent settings and action repeat; no updates here), on random play of its seed, or with
+`--play policy` on episodes its own policy plays (sampled, as in training: the pole up,
+where the critic needs the velocity most). The read-outs include the pole's angular velocity, which a single frame
 cannot give and the filter's z_T can; a third read-out is from the features of the frame
 and the one before it, side by side.
 
